@@ -1,5 +1,7 @@
-"""The RTS smoother: better than the forward filter where the model holds, equal to it at
-the end of the log, and consistent in both conventions and error definitions."""
+"""The smoothers (RTS, two-filter, and their combination): better than the forward filter
+where the model holds, the backward filter integrating the log exactly backwards, and
+consistent in both conventions and error definitions; on real BROAD data, the combined
+smoother's inclination better than RTS's."""
 
 from __future__ import annotations
 
@@ -11,7 +13,8 @@ from esekf.config import FilterConfig
 from esekf.metrics import score
 from esekf.run import run_filter
 from esekf.simulate import SimConfig, simulate
-from esekf.smoother import smooth
+from esekf.kernel.loop import time_steps
+from esekf.smoother import METHODS, _reversed, smooth
 
 
 @pytest.fixture(scope="module")
@@ -34,24 +37,104 @@ def sim():
 SIM_NOISE = {"gyr_noise": 1e-4, "gyr_bias_rw": 1e-5}
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize(
     "config", [FilterConfig(**SIM_NOISE), FilterConfig(error="global", convention="jpl", **SIM_NOISE)]
 )
-def test_smoother_beats_the_filter_on_simulated_truth(sim, config):
+def test_smoother_beats_the_filter_on_simulated_truth(sim, config, method):
     f = run_filter(sim.log, config)
-    s = smooth(sim.log, config)
+    s = smooth(sim.log, config, method=method)
     sf = score(f.q_wb, sim.q_wb, sim.moving)
     ss = score(s.q_wb, sim.q_wb, sim.moving)
     assert ss.total < 0.7 * sf.total
-    assert np.abs(s.bias - sim.bias).mean() < 0.5 * np.abs(f.bias - sim.bias).mean()
-    # the last sample has no future: smoothed equals filtered there
-    np.testing.assert_allclose(s.q_wb[-1], f.q_wb[-1], atol=1e-12)
-    # and the smoothed uncertainty is never above the filtered one
+    assert ss.inclination < 0.7 * sf.inclination
+    # On this simulation RTS's bias is the better one (0.33 of the filter's error, against
+    # 0.70 for the fused one), which is why "combined" takes RTS's.
+    bias_gain = 0.8 if method == "two-filter" else 0.5
+    assert np.abs(s.bias - sim.bias).mean() < bias_gain * np.abs(f.bias - sim.bias).mean()
+    if method == "rts":
+        # the last sample has no future: smoothed equals filtered there
+        np.testing.assert_allclose(s.q_wb[-1], f.q_wb[-1], atol=1e-12)
+    # the smoothed uncertainty is never above the filtered one
     assert np.all(s.sigma <= f.sigma * (1 + 1e-9))
     assert np.all(np.isfinite(s.q_wb)) and np.all(np.isfinite(s.sigma))
+    assert s.meta["smoothed"] == method
 
 
-def test_smoother_conventions_agree(sim):
-    a = smooth(sim.log, FilterConfig())
-    b = smooth(sim.log, FilterConfig(convention="jpl"))
+def test_combined_keeps_the_rts_heading_and_the_two_filter_inclination(sim):
+    config = FilterConfig(**SIM_NOISE)
+    rts = smooth(sim.log, config, method="rts").q_wb
+    two = smooth(sim.log, config, method="two-filter").q_wb
+    comb = smooth(sim.log, config, method="combined").q_wb
+    # inclination: the angle between the body's up axes in the world frame
+    up = np.array([0.0, 0.0, 1.0])
+
+    def body_up(q):
+        return quatlib.rotate(quatlib.conjugate(q), up)
+
+    np.testing.assert_allclose(body_up(comb), body_up(two), atol=1e-9)
+    # heading: comb differs from rts by a swing only (the twist about the vertical is zero)
+    e = quatlib.product(rts, quatlib.conjugate(comb))
+    twist = 2.0 * np.arctan2(e[:, 3], e[:, 0])
+    assert np.abs(np.angle(np.exp(1j * twist))).max() < 1e-9
+    assert quatlib.angle_between(comb, two).max() > 1e-6  # and the two differ: a real choice
+
+
+def test_reversed_log_integrates_backwards_exactly(sim):
+    """Forward, sample i integrates gyr[i] over dt[i] = t[i] - t[i-1]; the reversed log must
+    undo exactly that, step by step (an off-by-one sample would not)."""
+    log = sim.log
+    n = 400
+    dt = time_steps(log.t_ns[:n])
+    gyr = log.gyr_b[:n]
+    q = np.empty((n, 4))
+    q[0] = [1.0, 0.0, 0.0, 0.0]
+    for i in range(1, n):
+        q[i] = quatlib.product(q[i - 1], quatlib.Exp(gyr[i] * dt[i]))
+    dt_r, g_r, _, _, _ = _reversed(dt, gyr, log.acc_b[:n], log.mag_b[:n], log.mag_new[:n])
+    assert dt_r[0] == 0.0
+    qb = np.empty((n, 4))
+    qb[0] = q[-1]
+    for j in range(1, n):
+        qb[j] = quatlib.product(qb[j - 1], quatlib.Exp(g_r[j] * dt_r[j]))
+    assert quatlib.angle_between(qb[::-1], q).max() < 1e-12
+
+
+def test_unknown_method_is_refused(sim):
+    with pytest.raises(ValueError, match="method"):
+        smooth(sim.log, method="kalman")
+
+
+@pytest.mark.parametrize("use_mag", [True, False])
+@pytest.mark.parametrize("method", METHODS)
+def test_smoother_conventions_agree(sim, method, use_mag):
+    a = smooth(sim.log, FilterConfig(use_mag=use_mag), method=method)
+    b = smooth(sim.log, FilterConfig(convention="jpl", use_mag=use_mag), method=method)
     assert quatlib.angle_between(a.q_wb, b.q_wb).max() < 1e-9
+
+
+@pytest.mark.parametrize("method", ["two-filter", "combined"])
+def test_local_and_global_error_agree_closely(sim, method):
+    """The 6D heading alignment must turn a global-error covariance with the world."""
+    a = smooth(sim.log, FilterConfig(use_mag=False, **SIM_NOISE), method=method)
+    b = smooth(sim.log, FilterConfig(use_mag=False, error="global", **SIM_NOISE), method=method)
+    sa = score(a.q_wb, sim.q_wb, sim.moving, six_d=True)
+    sb = score(b.q_wb, sim.q_wb, sim.moving, six_d=True)
+    assert abs(sa.inclination - sb.inclination) < 0.1 * sa.inclination + 0.01
+
+
+def test_combined_inclination_beats_rts_on_real_data(broad_dir):
+    """BROAD trial 02 (slow rotation): the backward filter's independent future window makes
+    the fused inclination better than RTS's, in 9D and in 6D."""
+    from esekf.readers import read_log
+
+    log = read_log(broad_dir / "02_undisturbed_slow_rotation_B.mat")
+    gt, mask = log.truth_at_samples(), log.score_mask
+    for use_mag in (True, False):
+        config = FilterConfig(use_mag=use_mag)
+        f = score(run_filter(log, config).q_wb, gt, mask, six_d=not use_mag)
+        r = score(smooth(log, config, method="rts").q_wb, gt, mask, six_d=not use_mag)
+        c = score(smooth(log, config).q_wb, gt, mask, six_d=not use_mag)
+        assert c.inclination < 0.95 * r.inclination < f.inclination, (use_mag, f, r, c)
+        if use_mag:
+            assert abs(c.heading - r.heading) < 0.05 * r.heading + 0.02
