@@ -10,10 +10,10 @@ import pytest
 
 import quatlib
 from esekf.config import FilterConfig
+from esekf.kernel.loop import time_steps
 from esekf.metrics import score
 from esekf.run import run_filter
 from esekf.simulate import SimConfig, simulate
-from esekf.kernel.loop import time_steps
 from esekf.smoother import METHODS, _reversed, smooth
 
 
