@@ -41,6 +41,9 @@ class FilterConfig:
     # -- process noise ---------------------------------------------------------------------
     gyr_noise: float = 0.00101  # rad/s/sqrt(Hz), gyro white noise density
     gyr_bias_rw: float = 4.54e-05  # rad/s^2/sqrt(Hz), gyro bias random walk density
+    # sqrt(s): extra white gyro noise density per rad/s of rate, for the errors that grow
+    # with the rate (scale factor, axis misalignment, timing): fast turns lose certainty
+    gyr_rate_noise: float = 0.0
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration
@@ -62,6 +65,9 @@ class FilterConfig:
     mag_gate_timeout: float = 10.0  # s of continuous gating after which samples are taken anyway
     mag_ref_tau: float = 30.0  # s, time constant refining the reference norm and dip
     mag_newref_time: float = 20.0  # s a stable new field must persist to become the reference
+    # s the magnetometer sample lags the gyro (its own filtering and read-out); the field is
+    # turned forward by the gyro over that time. `esekf info` estimates it from a log.
+    mag_delay: float = 0.0
 
     # -- rest detection and zero-rate update ------------------------------------------------
     rest_gyr: float = 0.03  # rad/s, max deviation of the gyro from its low-pass at rest

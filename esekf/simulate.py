@@ -9,7 +9,8 @@ the given noise densities would report:
   b a random walk with density gyr_bias_rw;
 - accelerometer: a_m = R_wb^T (g e_z + a_lin) + n_a, with linear acceleration episodes a_lin;
 - magnetometer (uT): m = R_wb^T m_w + d + n_m, with disturbance episodes d (world-fixed
-  offsets, e.g. a piece of steel nearby).
+  offsets, e.g. a piece of steel nearby); with mag_delay_s, R_wb is the attitude that long
+  before the row (a magnetometer that lags the gyro).
 
 ``simulate(SimConfig(...))`` returns a :class:`Simulation`: an :class:`esekf.log.ImuLog`
 (with ground truth and a movement mask) plus the true bias, rate, linear acceleration and
@@ -57,6 +58,7 @@ class SimConfig:
     mag_disturbances: int = 0
     mag_disturbance_ut: float = 20.0
     mag_disturbance_s: float = 5.0
+    mag_delay_s: float = 0.0  # the magnetometer reads the field this long before each row
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,7 +182,13 @@ def simulate(cfg: SimConfig | None = None) -> Simulation:
         v = rng.standard_normal(3)
         d_w[sel] = cfg.mag_disturbance_ut * v / np.linalg.norm(v)
         disturbed |= sel
-    mag = np.einsum("nji,nj->ni", R, m_w + d_w) + rng.normal(0.0, cfg.mag_noise, (n, 3))
+    R_mag = R
+    if cfg.mag_delay_s > 0.0:
+        # the attitude mag_delay_s before each row, between the two true samples around it
+        f = np.clip(np.arange(n) - cfg.mag_delay_s / dt, 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(f).astype(int), n - 2)
+        R_mag = quatlib.to_matrix(quatlib.slerp(q[i0], q[i0 + 1], f - i0))
+    mag = np.einsum("nji,nj->ni", R_mag, m_w + d_w) + rng.normal(0.0, cfg.mag_noise, (n, 3))
 
     log = ImuLog(
         t_ns=t_ns,

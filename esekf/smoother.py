@@ -343,6 +343,9 @@ def _backward_filter(dt, gyr, acc, mag, mag_new, p):
     from esekf.kernel.loop import new_state, run_log
 
     dt_r, g_r, a_r, m_r, mn_r = _reversed(dt, gyr, acc, mag, mag_new)
+    # a field that lags the gyro forwards is ahead of it backwards
+    p = p.copy()
+    p[layout.P_MAG_DELAY] = -p[layout.P_MAG_DELAY]
     n = dt.shape[0]
     x, P, aux, rec = new_state(p)
     q = np.empty((n, 4))

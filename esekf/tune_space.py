@@ -33,6 +33,7 @@ class ParamRange:
 DEFAULT_SPACE: dict[str, ParamRange] = {
     "gyr_noise": ParamRange(2e-5, 2e-3, log=True),
     "gyr_bias_rw": ParamRange(1e-7, 1e-3, log=True),
+    "gyr_rate_noise": ParamRange(0.0, 0.003),
     "acc_noise": ParamRange(0.05, 5.0, log=True),
     "acc_lp_tau": ParamRange(0.0, 6.0),
     "acc_lp_order": ParamRange(choices=(1.0, 2.0)),
@@ -44,6 +45,7 @@ DEFAULT_SPACE: dict[str, ParamRange] = {
     "mag_gate": ParamRange(3.0, 40.0, log=True),
     "mag_gate_timeout": ParamRange(1.0, 60.0, log=True),
     "mag_newref_time": ParamRange(20.0, 200.0, log=True),
+    "mag_delay": ParamRange(0.0, 0.03),
     "rest_gyr": ParamRange(0.005, 0.2, log=True),
     "rest_acc": ParamRange(0.05, 2.0, log=True),
     "rest_time": ParamRange(0.2, 5.0, log=True),

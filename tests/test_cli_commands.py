@@ -50,7 +50,10 @@ def test_info_lists_the_mcap_channels(capsys):
     assert d["truth"]["valid"] == int(log.truth.valid.sum())
     assert d["score_mask"]["samples"] == int(log.score_mask.sum())
     assert d["units"]["check"] == "ok" and d["check"] == "ok"
+    # the sample is BROAD's sensor: its magnetometer lags the gyro by about 13 ms
+    assert 11.0 < d["mag"]["delay"]["ms"] < 15.0
     rc, out, _ = _run(capsys, ["info", SAMPLE])
+    assert re.search(r"\nmag delay  1[1-4]\.\d ms behind the gyro .*: set mag_delay = 0\.01\d\d\n", out)
     assert rc == 0
     assert re.search(
         rf"\n  /imu +sensor_msgs/msg/Imu \(ros2msg/cdr\), {len(log)} messages, 285\.71 Hz\n", out

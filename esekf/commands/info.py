@@ -101,6 +101,13 @@ def describe(path: Path, fmt: str, log) -> dict:
         m = log.mag_b[log.mag_new]
         units["mag_median_norm_uT"] = float(np.median(np.linalg.norm(m, axis=1))) if m.size else None
         d["mag"] = {"samples": int(np.count_nonzero(log.mag_new))}
+        from esekf.mag_delay import estimate_mag_delay
+
+        try:
+            md = estimate_mag_delay(log)
+            d["mag"]["delay"] = {"ms": md.seconds * 1e3, "turning_s": md.used_s, "contrast": md.contrast}
+        except ValueError as e:
+            d["mag"]["delay"] = {"not_estimated": str(e)}
     try:
         check_units(log.gyr_b, log.acc_b, log.mag_b, log.mag_new, t)
         units["check"] = "ok"
@@ -209,6 +216,14 @@ def format_info(d: dict) -> str:
         )
     if "mag" in d:
         lines.append(f"mag        {d['mag']['samples']} samples")
+        dl = d["mag"]["delay"]
+        if "ms" in dl:
+            lines.append(
+                f"mag delay  {dl['ms']:.1f} ms behind the gyro (from {dl['turning_s']:.0f} s of turning, "
+                f"contrast {dl['contrast']:.2f}): set mag_delay = {dl['ms'] * 1e-3:.4f}"
+            )
+        else:
+            lines.append(f"mag delay  not estimated: {dl['not_estimated']}")
     if "truth" in d:
         t = d["truth"]
         lines.append(f"truth      {t['samples']} samples ({t['valid']} valid), frame {t['frame_id']}")

@@ -83,6 +83,8 @@ from esekf.kernel.layout import (
     P_MAG_DIP_TOL,
     P_MAG_GATE,
     P_MAG_GATE_TIMEOUT,
+    P_GYR_RATE_NOISE,
+    P_MAG_DELAY,
     P_MAG_NEWREF_TIME,
     P_MAG_NOISE,
     P_MAG_NORM_TOL,
@@ -339,8 +341,11 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb))
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS)
         return flags | F_DT_BAD, Pb, EYE3, ZERO33
-    q_tt = ng2 * dt + nb2 * dt * dt * dt / 3.0
     th = ((g0 - x[X_B]) * dt, (g1 - x[X_B + 1]) * dt, (g2 - x[X_B + 2]) * dt)
+    if p[P_GYR_RATE_NOISE] > 0.0:
+        # white rate noise growing with |w - b|: q_tt gains (k |w - b|)^2 dt
+        ng2 += p[P_GYR_RATE_NOISE] ** 2 * (th[0] * th[0] + th[1] * th[1] + th[2] * th[2]) / (dt * dt)
+    q_tt = ng2 * dt + nb2 * dt * dt * dt / 3.0
     dq = qexp(th[0], th[1], th[2])
     q = _state_q(x)
     A, B = transition(q, th, dq, dt, p)
@@ -579,6 +584,33 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
 
 
 @kernel
+def _undelay(mag, x, aux, delay):
+    """The field a sample taken ``delay`` seconds ago would read now: the body has turned by
+    phi = (w - b) delay since, so m_now = Exp(phi)^T m = Exp(-phi) m (Rodrigues; a negative
+    delay, a field ahead of the gyro, as in the smoother's time-reversed pass, turns it
+    back). The rate is this step's gyro, bias removed."""
+    px = -(aux[A_GYR_LAST] - x[X_B]) * delay
+    py = -(aux[A_GYR_LAST + 1] - x[X_B + 1]) * delay
+    pz = -(aux[A_GYR_LAST + 2] - x[X_B + 2]) * delay
+    t2 = px * px + py * py + pz * pz
+    if t2 < 1e-8:
+        a = 1.0 - t2 / 6.0
+        b = 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        a = math.sin(t) / t
+        b = (1.0 - math.cos(t)) / t2
+    phi = (px, py, pz)
+    c1 = m3.cross(phi, mag)
+    c2 = m3.cross(phi, c1)
+    return (
+        mag[0] + a * c1[0] + b * c2[0],
+        mag[1] + a * c1[1] + b * c2[1],
+        mag[2] + a * c1[2] + b * c2[2],
+    )
+
+
+@kernel
 def mag_blocks(x, Pb, aux, rec, p, mag):
     """Magnetometer update: heading only (default) or the full field direction.
 
@@ -601,6 +633,8 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
         return 0, Pb
     aux[A_MAG_T] = 0.0
     flags = 0
+    if p[P_MAG_DELAY] != 0.0:
+        mag = _undelay(mag, x, aux, p[P_MAG_DELAY])
     R = r_wb(_state_q(x), p[P_JPL] > 0.5)
     nm = math.sqrt(m3.dot(mag, mag))
     inm = 1.0 / nm
