@@ -83,8 +83,8 @@ def estimate_mag_delay(
     dt = np.zeros(len(log))
     dt[1:] = np.diff(log.t_ns) * 1e-9
     period = float(np.median(dt[1:]))
-    w = max(1, int(round(window_s / period)))
-    max_lag = max(2, int(round(max_lag_s / period)))
+    w = max(1, round(window_s / period))
+    max_lag = max(2, round(max_lag_s / period))
     lags = np.arange(-max_lag, max_lag + 1)
     q = _integrate(log.gyr_b, dt)
     n = len(log)

@@ -55,7 +55,8 @@ def test_smoother_compensates_in_both_directions(lagging):
     config = FilterConfig(gyr_noise=2e-4, gyr_bias_rw=2e-5)
     for method in ("rts", "two-filter", "combined"):
         late = score(smooth(lagging.log, config, method=method).q_wb, gt, mask)
-        fixed = score(smooth(lagging.log, config.with_overrides(mag_delay=0.03), method=method).q_wb, gt, mask)
+        comp = config.with_overrides(mag_delay=0.03)
+        fixed = score(smooth(lagging.log, comp, method=method).q_wb, gt, mask)
         assert fixed.heading < 0.8 * late.heading, (method, late, fixed)
 
 
