@@ -113,7 +113,8 @@ def format_summary(log: ImuLog, results: Results, summary: RunSummary, outputs: 
         + ("" if not log.has_mag else f", magnetometer {int(np.count_nonzero(log.mag_new))}")
         + ("" if log.truth is None else f", ground truth {int(np.count_nonzero(log.truth.valid))}"),
         f"filter     {'6D' if summary.six_d else '9D'}, {cfg.convention}/{cfg.error} error, "
-        f"{summary.filter_s:.3f} s",
+        + (f"smoothed ({results.meta['smoothed']}), " if "smoothed" in results.meta else "")
+        + f"{summary.filter_s:.3f} s",
         f"rejected   acc gated {r['acc_gated']}, mag gated {r['mag_gated']}, "
         f"mag disturbed {r['mag_disturbed']}, forced {r['forced']}, bad samples {r['bad_samples']}"
         f"  (rest: {r['rest']} samples)",

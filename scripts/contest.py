@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The accuracy contest on the BROAD development trials, in one run.
 
-The ESKF with its shipped default configuration (or --config), and its RTS smoother,
+The ESKF with its shipped default configuration (or --config), and its smoother,
 against vqf (VQF, offlineVQF, BasicVQF with their defaults), ahrs' Madgwick (beta 0.12) and
 x-io's Fusion (imufusion), all scored with BROAD's metric (esekf.metrics): mean 9D total,
 heading and inclination RMSE; 6D inclination; and per group, the ESKF against VQF and the

@@ -295,3 +295,27 @@ def test_reset_jacobian_matches_finite_differences():
     # would leave a difference of order |dtheta|)
     np.testing.assert_allclose(G, G_fd, atol=0.2 * np.linalg.norm(dth) ** 2)
     np.testing.assert_allclose(_mat(Pb[0]), G @ P[:3, :3] @ G.T, rtol=1e-12)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.05, 0.0999, 0.1001, 0.7, 2.5])
+def test_undelay_turns_the_field_by_the_rate_over_the_delay(angle):
+    """m_now = Exp(-(w - b) delay) m, against quatlib's exact rotation, on both sides of
+    the series branch (0.1 rad)."""
+    from esekf.kernel.layout import A_GYR_LAST, N_AUX, N_X, X_B
+
+    rng = np.random.default_rng(7)
+    axis = rng.standard_normal(3)
+    axis /= np.linalg.norm(axis)
+    delay = 0.013
+    bias = np.array([0.01, -0.02, 0.005])
+    x = np.zeros(N_X)
+    x[X_B : X_B + 3] = bias
+    aux = np.zeros(N_AUX)
+    aux[A_GYR_LAST : A_GYR_LAST + 3] = bias + axis * angle / delay
+    m = np.array([12.0, -30.0, 25.0])
+    got = np.array(step._undelay((m[0], m[1], m[2]), x, aux, delay))
+    want = quatlib.rotate(quatlib.Exp(-axis * angle), m)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * np.linalg.norm(m))
+    # a negative delay (the smoother's backward pass) turns the other way
+    back = np.array(step._undelay((got[0], got[1], got[2]), x, aux, -delay))
+    np.testing.assert_allclose(back, m, rtol=0, atol=1e-9 * np.linalg.norm(m))

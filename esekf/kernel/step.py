@@ -593,9 +593,11 @@ def _undelay(mag, x, aux, delay):
     py = -(aux[A_GYR_LAST + 1] - x[X_B + 1]) * delay
     pz = -(aux[A_GYR_LAST + 2] - x[X_B + 2]) * delay
     t2 = px * px + py * py + pz * pz
-    if t2 < 1e-8:
-        a = 1.0 - t2 / 6.0
-        b = 0.5 - t2 / 24.0
+    if t2 < 0.01:
+        # sin(t)/t and (1 - cos t)/t^2 to t^4: below 3e-10 off for t < 0.1 rad (a 13 ms lag
+        # at 7 rad/s), and no sqrt, sin or cos on the hot path
+        a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0
+        b = 0.5 - t2 / 24.0 + t2 * t2 / 720.0
     else:
         t = math.sqrt(t2)
         a = math.sin(t) / t
