@@ -39,43 +39,43 @@ class FilterConfig:
     decouple: bool = True
 
     # -- process noise ---------------------------------------------------------------------
-    gyr_noise: float = 0.00101  # rad/s/sqrt(Hz), gyro white noise density
-    gyr_bias_rw: float = 4.54e-05  # rad/s^2/sqrt(Hz), gyro bias random walk density
+    gyr_noise: float = 0.00045  # rad/s/sqrt(Hz), gyro white noise density
+    gyr_bias_rw: float = 1.97e-05  # rad/s^2/sqrt(Hz), gyro bias random walk density
     # sqrt(s): extra white gyro noise density per rad/s of rate, for the errors that grow
     # with the rate (scale factor, axis misalignment, timing): fast turns lose certainty
-    gyr_rate_noise: float = 0.0
+    gyr_rate_noise: float = 0.000586
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration
-    acc_noise: float = 0.103  # m/s^2, std of the (low-passed) accelerometer, linear acceleration included
-    acc_lp_tau: float = 3.77  # s, low-pass of the accelerometer in a gyro-integrated frame; 0: raw samples
-    acc_lp_order: float = 2.0  # 1: one first-order stage; 2: two cascaded (critically damped)
+    acc_noise: float = 0.418  # m/s^2, std of the (low-passed) accelerometer, linear acceleration included
+    acc_lp_tau: float = 2.75  # s, low-pass of the accelerometer in a gyro-integrated frame; 0: raw samples
+    acc_lp_order: float = 1.0  # 1: one first-order stage; 2: two cascaded (critically damped)
     acc_rate: float = 0.0  # Hz, accelerometer updates per second (low-pass fed every sample); 0: every sample
-    acc_inflation: float = 0.469  # extra std per m/s^2 that |a| departs from gravity
-    acc_gate: float = 30.0  # NIS threshold (2 dof; 13.8 = 99.9 %, 30 = 1 - 3e-7); <= 0 disables it
+    acc_inflation: float = 0.398  # extra std per m/s^2 that |a| departs from gravity
+    acc_gate: float = 11.1  # NIS threshold (2 dof; 13.8 = 99.9 %, 30 = 1 - 3e-7); <= 0 disables it
     acc_gate_timeout: float = 2.0  # s of continuous rejection after which samples are taken anyway
     acc_saturation: float = 156.0  # m/s^2 (16 g): any axis at or beyond this is not used
 
     # -- magnetometer ----------------------------------------------------------------------
-    mag_noise: float = 0.075  # rad, per-sample std of the field direction
+    mag_noise: float = 0.126  # rad, per-sample std of the field direction
     mag_rate: float = 0.0  # Hz, magnetometer updates per second at most; 0: every new sample
-    mag_norm_tol: float = 0.2  # relative departure of |m| from the reference marking a disturbance
-    mag_dip_tol: float = 0.05  # rad (2.9 deg), departure of the dip marking a disturbance
-    mag_gate: float = 10.8  # NIS threshold (1 dof heading, 99.9 %); <= 0 disables the gate
-    mag_gate_timeout: float = 10.0  # s of continuous gating after which samples are taken anyway
+    mag_norm_tol: float = 0.48  # relative departure of |m| from the reference marking a disturbance
+    mag_dip_tol: float = 0.068  # rad (3.9 deg), departure of the dip marking a disturbance
+    mag_gate: float = 7.5  # NIS threshold (1 dof heading; 7.5 = 99.4 %); <= 0 disables the gate
+    mag_gate_timeout: float = 5.1  # s of continuous gating after which samples are taken anyway
     mag_ref_tau: float = 30.0  # s, time constant refining the reference norm and dip
-    mag_newref_time: float = 20.0  # s a stable new field must persist to become the reference
+    mag_newref_time: float = 118.0  # s a stable new field must persist to become the reference
     # s the magnetometer sample lags the gyro (its own filtering and read-out); the field is
     # turned forward by the gyro over that time. `esekf info` estimates it from a log.
-    mag_delay: float = 0.0
+    mag_delay: float = 0.0128
 
     # -- rest detection and zero-rate update ------------------------------------------------
-    rest_gyr: float = 0.03  # rad/s, max deviation of the gyro from its low-pass at rest
+    rest_gyr: float = 0.021  # rad/s, max deviation of the gyro from its low-pass at rest
     rest_acc: float = 0.4  # m/s^2, max deviation of the accelerometer from its low-pass at rest
     rest_max_rate: float = 0.1  # rad/s, max low-passed rate still counted as rest
-    rest_time: float = 1.0  # s the conditions must hold before rest is declared
+    rest_time: float = 1.63  # s the conditions must hold before rest is declared
     rest_tau: float = 0.5  # s, low-pass time constant of the rest detector
-    zru_noise: float = 0.0339  # rad/s, per-sample std of the zero-rate measurement
+    zru_noise: float = 0.0127  # rad/s, per-sample std of the zero-rate measurement
     zru_period: float = 0.1  # s, zero-rate updates use the mean gyro over blocks this long
 
     # -- initialisation --------------------------------------------------------------------

@@ -28,14 +28,16 @@ forward heading at the last sample.
 Why both. The accelerometer update uses a low-passed specific force: its noise is coloured
 over seconds, which RTS (white noise by assumption) cannot undo, while the forward and the
 backward filters see disjoint past and future windows whose errors are nearly independent.
-On the BROAD trials the fused inclination is far better than RTS's (6D: 0.56 against
-0.72 degrees). The heading is the other way round: the magnetometer's disturbance
-defences learn the field reference from the start of the log, and the backward filter,
-learning it from the end, can hold a few degrees of heading error with a tenth of a degree
-of sigma (trial 01), which the fusion then trusts. So ``method="combined"`` (the default)
-keeps the fused attitude's inclination and the RTS attitude's heading: the result is the
-fused quaternion turned about the world vertical by the twist that separates it from the RTS
-one (turning about the vertical leaves the inclination unchanged).
+On the 19 BROAD development trials the fused inclination is far better than RTS's (6D,
+shipped defaults: 0.53 against 0.66 degrees). The heading is the other way round (9D
+heading: 1.59 against 1.51). The magnetometer's disturbance defences learn the field
+reference from the start of the log; the backward filter learns it from the end, and has
+been seen holding a few degrees of heading error with a tenth of a degree of sigma (trial
+01), which the fusion then trusts. So ``method="combined"`` (the default) keeps the fused
+attitude's inclination and the RTS attitude's heading: the fused quaternion turned about
+the world vertical by the twist that separates it from the RTS one (turning about the
+vertical leaves the inclination unchanged). On the same trials: 9D total 1.63 (RTS 1.69,
+two-filter 1.71).
 
 Memory: at most about 1.7 kB per sample (six 6x6 matrices), so a 1M-sample log needs 1.7 GB.
 """

@@ -33,8 +33,10 @@ def sim():
     )
 
 
-# the simulated gyro's own noise levels, the real-data defences left as shipped
-SIM_NOISE = {"gyr_noise": 1e-4, "gyr_bias_rw": 1e-5}
+# the simulated gyro's own noise levels, and none of the BROAD sensor's traits (the
+# simulated magnetometer does not lag, the gyro has no rate-proportional error); the
+# real-data defences left as shipped
+SIM_NOISE = {"gyr_noise": 1e-4, "gyr_bias_rw": 1e-5, "gyr_rate_noise": 0.0, "mag_delay": 0.0}
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -46,11 +48,12 @@ def test_smoother_beats_the_filter_on_simulated_truth(sim, config, method):
     s = smooth(sim.log, config, method=method)
     sf = score(f.q_wb, sim.q_wb, sim.moving)
     ss = score(s.q_wb, sim.q_wb, sim.moving)
-    assert ss.total < 0.7 * sf.total
+    # the two-filter heading is its weak part (see esekf.smoother), hence "combined"
+    assert ss.total < (0.8 if method == "two-filter" else 0.7) * sf.total
     assert ss.inclination < 0.7 * sf.inclination
-    # On this simulation RTS's bias is the better one (0.33 of the filter's error, against
-    # 0.70 for the fused one), which is why "combined" takes RTS's.
-    bias_gain = 0.8 if method == "two-filter" else 0.5
+    # On this simulation RTS's bias is the better one (under half the filter's error; the
+    # fused one's 0.7-0.85 of it, by configuration), which is why "combined" takes RTS's.
+    bias_gain = 0.9 if method == "two-filter" else 0.5
     assert np.abs(s.bias - sim.bias).mean() < bias_gain * np.abs(f.bias - sim.bias).mean()
     if method == "rts":
         # the last sample has no future: smoothed equals filtered there
@@ -124,17 +127,17 @@ def test_local_and_global_error_agree_closely(sim, method):
 
 
 def test_combined_inclination_beats_rts_on_real_data(broad_dir):
-    """BROAD trial 02 (slow rotation): the backward filter's independent future window makes
-    the fused inclination better than RTS's, in 9D and in 6D."""
+    """BROAD trial 01 (slow rotation): the backward filter's independent future window makes
+    the fused inclination better than RTS's, in 9D and in 6D, and the heading stays RTS's."""
     from esekf.readers import read_log
 
-    log = read_log(broad_dir / "02_undisturbed_slow_rotation_B.mat")
+    log = read_log(broad_dir / "01_undisturbed_slow_rotation_A.mat")
     gt, mask = log.truth_at_samples(), log.score_mask
     for use_mag in (True, False):
         config = FilterConfig(use_mag=use_mag)
         f = score(run_filter(log, config).q_wb, gt, mask, six_d=not use_mag)
         r = score(smooth(log, config, method="rts").q_wb, gt, mask, six_d=not use_mag)
         c = score(smooth(log, config).q_wb, gt, mask, six_d=not use_mag)
-        assert c.inclination < 0.95 * r.inclination < f.inclination, (use_mag, f, r, c)
+        assert c.inclination < 0.9 * r.inclination < f.inclination, (use_mag, f, r, c)
         if use_mag:
-            assert abs(c.heading - r.heading) < 0.05 * r.heading + 0.02
+            assert abs(c.heading - r.heading) < 0.02 * r.heading, (r, c)

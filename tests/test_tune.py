@@ -30,8 +30,11 @@ def test_folds_partition_the_logs():
 
 
 def test_tuning_improves_a_poor_configuration(logs, tmp_path):
-    # the simulated gyro, but an accelerometer trusted through linear acceleration
-    poor = FilterConfig(gyr_noise=1e-4, gyr_bias_rw=1e-5, acc_noise=0.01, mag_noise=0.5)
+    # the simulated gyro (no magnetometer lag), but an accelerometer trusted through linear
+    # acceleration
+    poor = FilterConfig(
+        gyr_noise=1e-4, gyr_bias_rw=1e-5, gyr_rate_noise=0.0, mag_delay=0.0, acc_noise=0.01, mag_noise=0.5
+    )
     res = tune(logs, n_trials=16, params=["acc_noise", "mag_noise"], base=poor, folds=3, batch=8, seed=1)
     assert res.value < 0.8 * res.baseline
     # the written value is what evaluate() gives the written configuration
