@@ -341,11 +341,11 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb))
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS)
         return flags | F_DT_BAD, Pb, EYE3, ZERO33
-    th = ((g0 - x[X_B]) * dt, (g1 - x[X_B + 1]) * dt, (g2 - x[X_B + 2]) * dt)
-    if p[P_GYR_RATE_NOISE] > 0.0:
-        # white rate noise growing with |w - b|: q_tt gains (k |w - b|)^2 dt
-        ng2 += p[P_GYR_RATE_NOISE] ** 2 * (th[0] * th[0] + th[1] * th[1] + th[2] * th[2]) / (dt * dt)
-    q_tt = ng2 * dt + nb2 * dt * dt * dt / 3.0
+    w0, w1, w2 = g0 - x[X_B], g1 - x[X_B + 1], g2 - x[X_B + 2]
+    th = (w0 * dt, w1 * dt, w2 * dt)
+    # white rate noise growing with |w - b|: q_tt gains (k |w - b|)^2 dt
+    kr = p[P_GYR_RATE_NOISE]
+    q_tt = (ng2 + kr * kr * (w0 * w0 + w1 * w1 + w2 * w2)) * dt + nb2 * dt * dt * dt / 3.0
     dq = qexp(th[0], th[1], th[2])
     q = _state_q(x)
     A, B = transition(q, th, dq, dt, p)
