@@ -66,7 +66,8 @@ class FilterConfig:
     mag_ref_tau: float = 30.0  # s, time constant refining the reference norm and dip
     mag_newref_time: float = 118.0  # s a stable new field must persist to become the reference
     # s the magnetometer sample lags the gyro (its own filtering and read-out); the field is
-    # turned forward by the gyro over that time. `esekf info` estimates it from a log.
+    # turned forward by the gyro over that time (negative: the field leads). `esekf info`
+    # estimates it from a log.
     mag_delay: float = 0.0128
 
     # -- rest detection and zero-rate update ------------------------------------------------
@@ -99,7 +100,7 @@ class FilterConfig:
             if f.type in ("float", float):
                 if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
                     raise ValueError(f"{f.name}: expected a finite number, got {v!r}")
-                if f.name not in ("acc_gate", "mag_gate") and v < 0:
+                if f.name not in ("acc_gate", "mag_gate", "mag_delay") and v < 0:
                     raise ValueError(f"{f.name}: must not be negative, got {v!r}")
         if self.acc_lp_order not in (1.0, 2.0):
             raise ValueError(f"acc_lp_order: expected 1 or 2, got {self.acc_lp_order!r}")
