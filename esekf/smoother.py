@@ -439,7 +439,7 @@ def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "co
         b_s = np.empty_like(b)
         P_s = P_prior  # free once the RTS pass is done: reuse its memory
         _fuse(q, b, P_post, q_b, b_b, P_b, global_error, q_s, b_s, P_s)
-    var = np.einsum("nii->ni", P_s)
+    var = np.einsum("nii->ni", P_s).copy()  # einsum gives a view of the diagonals
     if method == "combined":
         _with_heading_of(q_s.copy(), q_r, q_s)
         # the bias (and its sigma) from RTS: better than the fused one on simulated truth
