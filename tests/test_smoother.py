@@ -69,7 +69,7 @@ def test_combined_keeps_the_rts_heading_and_the_two_filter_inclination(sim):
     rts = smooth(sim.log, config, method="rts").q_wb
     two = smooth(sim.log, config, method="two-filter").q_wb
     comb = smooth(sim.log, config, method="combined").q_wb
-    # inclination: the angle between the body's up axes in the world frame
+    # inclination: where the world's up axis lies in body coordinates
     up = np.array([0.0, 0.0, 1.0])
 
     def body_up(q):
