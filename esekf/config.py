@@ -26,6 +26,10 @@ class FilterConfig:
     Noise densities follow the continuous-time model of Sola (2017) sec. 5.4.2: the gyro's
     white noise density (rad/s/sqrt(Hz)) and its bias random walk (rad/s^2/sqrt(Hz)) are
     discretised with each step's actual dt. Measurement noises are per sample.
+
+    The defaults describe BROAD's sensor, magnetometer lag included: they come from
+    ``esekf tune`` on its 19 development trials (docs/benchmarks.md). For another IMU, start
+    from ``esekf info`` (the lag), ``esekf allan`` (the noise) and ``esekf tune``.
     """
 
     # -- conventions ----------------------------------------------------------------------
