@@ -72,6 +72,9 @@ def test_info_reports_gaps_and_fails_the_strict_check(tmp_path, capsys):
     assert "gap.csv" in err and "jump" in err
     rc, out, _ = _run(capsys, ["info", path, "--allow-gaps"])
     assert rc == 0 and "check      ok" in out
+    # gentle turning, a field with no lag: no delay to set
+    m_line = next(ln for ln in out.splitlines() if ln.startswith("mag delay"))
+    assert m_line.endswith("not told apart from no lag; set mag_delay = 0"), m_line
 
 
 def test_evaluate_scores_each_log_and_the_mean(tmp_path, capsys):

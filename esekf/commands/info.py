@@ -105,7 +105,14 @@ def describe(path: Path, fmt: str, log) -> dict:
 
         try:
             md = estimate_mag_delay(log)
-            d["mag"]["delay"] = {"ms": md.seconds * 1e3, "turning_s": md.used_s, "contrast": md.contrast}
+            d["mag"]["delay"] = {
+                "ms": md.seconds * 1e3,
+                "samples": md.samples,
+                "turning_s": md.used_s,
+                "contrast": md.contrast,
+                # under half a sample, or a residual no better than at lag 0: no lag to set
+                "significant": abs(md.samples) >= 0.5 and md.contrast >= 1.02,
+            }
         except ValueError as e:
             d["mag"]["delay"] = {"not_estimated": str(e)}
     try:
@@ -217,10 +224,15 @@ def format_info(d: dict) -> str:
     if "mag" in d:
         lines.append(f"mag        {d['mag']['samples']} samples")
         dl = d["mag"]["delay"]
-        if "ms" in dl:
+        if "ms" in dl and dl["significant"]:
             lines.append(
                 f"mag delay  {dl['ms']:.1f} ms behind the gyro (from {dl['turning_s']:.0f} s of turning, "
                 f"contrast {dl['contrast']:.2f}): set mag_delay = {dl['ms'] * 1e-3:.4f}"
+            )
+        elif "ms" in dl:
+            lines.append(
+                f"mag delay  {dl['ms']:.1f} ms ({dl['samples']:.2f} samples, contrast {dl['contrast']:.2f}, "
+                f"from {dl['turning_s']:.0f} s of turning): not told apart from no lag; set mag_delay = 0"
             )
         else:
             lines.append(f"mag delay  not estimated: {dl['not_estimated']}")
