@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 import quatlib
 from esekf.config import FilterConfig
@@ -141,3 +143,28 @@ def test_combined_inclination_beats_rts_on_real_data(broad_dir):
         assert c.inclination < 0.9 * r.inclination < f.inclination, (use_mag, f, r, c)
         if use_mag:
             assert abs(c.heading - r.heading) < 0.02 * r.heading, (r, c)
+
+
+@settings(max_examples=200, deadline=None)  # the first call loads the compiled function
+@given(
+    st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=4, max_size=4),
+    st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=4, max_size=4),
+)
+def test_with_heading_of_keeps_one_inclination_and_the_other_heading(a, b):
+    """Property: the combined attitude has q_tilt's inclination (where world up lies in the
+    body) and differs from q_heading by a swing only (no twist about the vertical)."""
+    from esekf.smoother import _with_heading_of
+
+    qa, qb = np.array(a), np.array(b)
+    assume(np.linalg.norm(qa) > 0.1 and np.linalg.norm(qb) > 0.1)
+    qa, qb = qa / np.linalg.norm(qa), qb / np.linalg.norm(qb)
+    e = quatlib.product(qb, quatlib.conjugate(qa))
+    assume(np.hypot(e[0], e[3]) > 1e-6)  # a half-turn about a horizontal axis has no twist
+    out = np.empty((1, 4))
+    _with_heading_of(qa[None], qb[None], out)
+    up = np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(
+        quatlib.rotate(quatlib.conjugate(out[0]), up), quatlib.rotate(quatlib.conjugate(qa), up), atol=1e-9
+    )
+    r = quatlib.product(qb, quatlib.conjugate(out[0]))
+    assert abs(r[3]) < 1e-9 * max(1.0, abs(r[0])) or abs(r[0]) < 1e-12
