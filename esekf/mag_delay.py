@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+import quatlib
+from esekf.kernel.rot import qexp, qmul_h, qnormalize
 from esekf.log import ImuLog
 
 __all__ = ["MagDelay", "estimate_mag_delay"]
@@ -44,31 +46,9 @@ def _integrate(gyr: np.ndarray, dt: np.ndarray) -> np.ndarray:
     q = np.empty((n, 4))
     q[0] = (1.0, 0.0, 0.0, 0.0)
     for k in range(1, n):
-        tx, ty, tz = gyr[k, 0] * dt[k], gyr[k, 1] * dt[k], gyr[k, 2] * dt[k]
-        a = np.sqrt(tx * tx + ty * ty + tz * tz)
-        if a < 1e-8:
-            s = 0.5 - a * a / 48.0
-            c = 1.0 - a * a / 8.0
-        else:
-            s = np.sin(0.5 * a) / a
-            c = np.cos(0.5 * a)
-        bw, bx, by, bz = c, s * tx, s * ty, s * tz
-        aw, ax, ay, az = q[k - 1, 0], q[k - 1, 1], q[k - 1, 2], q[k - 1, 3]
-        w = aw * bw - ax * bx - ay * by - az * bz
-        x = aw * bx + ax * bw + ay * bz - az * by
-        y = aw * by - ax * bz + ay * bw + az * bx
-        z = aw * bz + ax * by - ay * bx + az * bw
-        nn = np.sqrt(w * w + x * x + y * y + z * z)
-        q[k] = (w / nn, x / nn, y / nn, z / nn)
+        dq = qexp(gyr[k, 0] * dt[k], gyr[k, 1] * dt[k], gyr[k, 2] * dt[k])
+        q[k] = qnormalize(qmul_h((q[k - 1, 0], q[k - 1, 1], q[k - 1, 2], q[k - 1, 3]), dq))
     return q
-
-
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R(q) v, rows (Hamilton, scalar first)."""
-    w = q[:, :1]
-    u = q[:, 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
 
 
 def estimate_mag_delay(
@@ -105,8 +85,8 @@ def estimate_mag_delay(
         if np.count_nonzero(ok) < 100:
             raise ValueError(f"{log.name}: too few fresh magnetometer samples in the turning parts")
         kk = k[ok]
-        a = _rotate(q[kk], m[kk + s])
-        b = _rotate(q[kk + w], m[kk + w + s])
+        a = quatlib.rotate(q[kk], m[kk + s])
+        b = quatlib.rotate(q[kk + w], m[kk + w + s])
         resid[i] = float(np.mean(np.sum((a - b) ** 2, axis=1)))
     j = int(np.argmin(resid))
     j = min(max(j, 1), lags.size - 2)

@@ -49,6 +49,7 @@ import time
 import numpy as np
 from numba import njit
 
+import quatlib
 from esekf.config import FilterConfig
 from esekf.kernel import layout
 from esekf.log import ImuLog
@@ -327,64 +328,45 @@ def _with_heading_of(q_tilt, q_heading, out):
 METHODS = ("combined", "rts", "two-filter")
 
 
-def _reversed(dt, gyr, acc, mag, mag_new):
-    """The log backwards in time: the step into reversed sample j (forward sample
-    i = n-1-j, from i+1) integrates -gyr[i+1] over dt[i+1]."""
-    dt_r = np.zeros_like(dt)
-    dt_r[1:] = dt[::-1][:-1]
+def _reversed(t_ns, gyr, acc, mag, mag_new):
+    """The log backwards in time, with increasing timestamps t[-1] - t[::-1] + t[0]: the
+    step into reversed sample j (forward sample i = n-1-j, from i+1) integrates -gyr[i+1]
+    over dt[i+1]."""
     g_r = np.empty_like(gyr)
     g_r[1:] = -gyr[::-1][:-1]
     g_r[0] = -gyr[-1]
     c = np.ascontiguousarray
-    return dt_r, c(g_r), c(acc[::-1]), c(mag[::-1]), c(mag_new[::-1])
+    m_r = None if mag is None else c(mag[::-1])
+    mn_r = None if mag_new is None else c(mag_new[::-1])
+    return t_ns[-1] - t_ns[::-1] + t_ns[0], c(g_r), c(acc[::-1]), m_r, mn_r
 
 
-def _backward_filter(dt, gyr, acc, mag, mag_new, p):
+def _backward_filter(log: ImuLog, config: FilterConfig):
     """The filter over the reversed log, returned in forward order with the bias (and its
     cross-covariance) in the forward sign."""
-    from esekf.kernel.loop import new_state, run_log
+    from esekf.run import run_arrays
 
-    dt_r, g_r, a_r, m_r, mn_r = _reversed(dt, gyr, acc, mag, mag_new)
+    mag, mag_new = (log.mag_b, log.mag_new) if config.use_mag else (None, None)
+    t_r, g_r, a_r, m_r, mn_r = _reversed(log.t_ns, log.gyr_b, log.acc_b, mag, mag_new)
     # a field that lags the gyro forwards is ahead of it backwards
-    p = p.copy()
-    p[layout.P_MAG_DELAY] = -p[layout.P_MAG_DELAY]
-    n = dt.shape[0]
-    x, P, aux, rec = new_state(p)
-    q = np.empty((n, 4))
-    b = np.empty((n, 3))
-    var = np.empty((n, 6))
-    recs = np.empty((n, layout.N_REC))
-    flags = np.empty(n, dtype=np.uint32)
-    cov = np.empty((n, 6, 6))
-    run_log(dt_r, g_r, a_r, m_r, mn_r, p, x, P, aux, rec, q, b, var, recs, flags, cov)
-    cov = cov[::-1].copy()
+    back = config.with_overrides(mag_delay=-config.mag_delay)
+    r = run_arrays(t_r, g_r, a_r, m_r, mn_r, back, store_cov=True)
+    cov = r.cov[::-1].copy()
     cov[:, 0:3, 3:6] *= -1.0
     cov[:, 3:6, 0:3] *= -1.0
-    return np.ascontiguousarray(q[::-1]), np.ascontiguousarray(-b[::-1]), cov
+    return np.ascontiguousarray(r.q_wb[::-1]), np.ascontiguousarray(-r.bias[::-1]), cov
 
 
 def _align_heading(q_f_last, q_b, P_b, global_error):
     """Turn the backward trajectory about the world vertical onto the forward heading at the
     last sample (6D: the backward filter's heading is arbitrary and unobservable)."""
-    a = q_b[-1]
-    e = _qmul(q_f_last, np.array([a[0], -a[1], -a[2], -a[3]]))
+    e = quatlib.product(q_f_last, quatlib.conjugate(q_b[-1]))
     psi = 2.0 * np.arctan2(e[3], e[0])
-    t = np.array([np.cos(0.5 * psi), 0.0, 0.0, np.sin(0.5 * psi)])
-    w, z = t[0], t[3]
-    q_b = np.stack(
-        [
-            w * q_b[:, 0] - z * q_b[:, 3],
-            w * q_b[:, 1] - z * q_b[:, 2],
-            w * q_b[:, 2] + z * q_b[:, 1],
-            w * q_b[:, 3] + z * q_b[:, 0],
-        ],
-        axis=1,
-    )
+    q_b = quatlib.product(quatlib.Exp(np.array([0.0, 0.0, psi])), q_b)
     if global_error:
         # a world-frame error turns with the world: Rz P Rz^T on the attitude rows/columns
-        c, s = np.cos(psi), np.sin(psi)
         T = np.eye(6)
-        T[0:2, 0:2] = [[c, -s], [s, c]]
+        T[0:3, 0:3] = quatlib.to_matrix(quatlib.Exp(np.array([0.0, 0.0, psi])))
         P_b = T @ P_b @ T.T
     return np.ascontiguousarray(q_b), P_b
 
@@ -432,7 +414,7 @@ def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "co
     if method == "rts":
         q_s, b_s, P_s = q_r, b_r, P_r
     else:
-        q_b, b_b, P_b = _backward_filter(dt, log.gyr_b, log.acc_b, mag, mag_new, p)
+        q_b, b_b, P_b = _backward_filter(log, config)
         if not config.use_mag:
             q_b, P_b = _align_heading(q[-1], q_b, P_b, global_error)
         q_s = np.empty_like(q)

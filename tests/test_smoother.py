@@ -96,7 +96,8 @@ def test_reversed_log_integrates_backwards_exactly(sim):
     q[0] = [1.0, 0.0, 0.0, 0.0]
     for i in range(1, n):
         q[i] = quatlib.product(q[i - 1], quatlib.Exp(gyr[i] * dt[i]))
-    dt_r, g_r, _, _, _ = _reversed(dt, gyr, log.acc_b[:n], log.mag_b[:n], log.mag_new[:n])
+    t_r, g_r, _, _, _ = _reversed(log.t_ns[:n], gyr, log.acc_b[:n], log.mag_b[:n], log.mag_new[:n])
+    dt_r = time_steps(t_r)
     assert dt_r[0] == 0.0
     qb = np.empty((n, 4))
     qb[0] = q[-1]
