@@ -43,25 +43,28 @@ class FilterConfig:
     decouple: bool = True
 
     # -- process noise ---------------------------------------------------------------------
-    gyr_noise: float = 0.00045  # rad/s/sqrt(Hz), gyro white noise density
-    gyr_bias_rw: float = 1.97e-05  # rad/s^2/sqrt(Hz), gyro bias random walk density
+    gyr_noise: float = 0.000671  # rad/s/sqrt(Hz), gyro white noise density
+    gyr_bias_rw: float = 1.23e-05  # rad/s^2/sqrt(Hz), gyro bias random walk density
     # sqrt(s): extra white gyro noise density per rad/s of rate, for the errors that grow
     # with the rate (scale factor, axis misalignment, timing): fast turns lose certainty
-    gyr_rate_noise: float = 0.000586
+    gyr_rate_noise: float = 0.000936
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration
-    acc_noise: float = 0.418  # m/s^2, std of the (low-passed) accelerometer, linear acceleration included
-    acc_lp_tau: float = 2.75  # s, low-pass of the accelerometer in a gyro-integrated frame; 0: raw samples
+    acc_noise: float = 0.646  # m/s^2, std of the (low-passed) accelerometer, linear acceleration included
+    acc_lp_tau: float = 1.7  # s, low-pass of the accelerometer in a gyro-integrated frame; 0: raw samples
     acc_lp_order: float = 1.0  # 1: one first-order stage; 2: two cascaded (critically damped)
     acc_rate: float = 0.0  # Hz, accelerometer updates per second (low-pass fed every sample); 0: every sample
-    acc_inflation: float = 0.398  # extra std per m/s^2 that |a| departs from gravity
+    acc_inflation: float = 0.208  # extra std per m/s^2 that |a| departs from gravity
     acc_gate: float = 11.1  # NIS threshold (2 dof; 13.8 = 99.9 %, 30 = 1 - 3e-7); <= 0 disables it
     acc_gate_timeout: float = 2.0  # s of continuous rejection after which samples are taken anyway
     acc_saturation: float = 156.0  # m/s^2 (16 g): any axis at or beyond this is not used
+    # scale of the Kalman gain's bias rows in the accelerometer update (1: the gain the model
+    # gives; 0: the accelerometer never corrects the bias; below 2, or the bias overshoots)
+    acc_bias_gain: float = 1.14
 
     # -- magnetometer ----------------------------------------------------------------------
-    mag_noise: float = 0.126  # rad, per-sample std of the field direction
+    mag_noise: float = 0.202  # rad, per-sample std of the field direction
     mag_rate: float = 0.0  # Hz, magnetometer updates per second at most; 0: every new sample
     mag_norm_tol: float = 0.48  # relative departure of |m| from the reference marking a disturbance
     mag_dip_tol: float = 0.068  # rad (3.9 deg), departure of the dip marking a disturbance
@@ -73,6 +76,10 @@ class FilterConfig:
     # turned forward by the gyro over that time (negative: the field leads). `esekf info`
     # estimates it from a log.
     mag_delay: float = 0.0128
+    # likewise for the magnetometer update (it sees the bias only along up); 0: the field
+    # corrects the heading but never the bias, so a disturbance the detectors miss is not
+    # learned as gyro bias and carried on after the disturbance is gone
+    mag_bias_gain: float = 0.0
 
     # -- rest detection and zero-rate update ------------------------------------------------
     rest_gyr: float = 0.021  # rad/s, max deviation of the gyro from its low-pass at rest
@@ -80,7 +87,7 @@ class FilterConfig:
     rest_max_rate: float = 0.1  # rad/s, max low-passed rate still counted as rest
     rest_time: float = 1.63  # s the conditions must hold before rest is declared
     rest_tau: float = 0.5  # s, low-pass time constant of the rest detector
-    zru_noise: float = 0.0127  # rad/s, per-sample std of the zero-rate measurement
+    zru_noise: float = 0.0116  # rad/s, per-sample std of the zero-rate measurement
     zru_period: float = 0.1  # s, zero-rate updates use the mean gyro over blocks this long
 
     # -- initialisation --------------------------------------------------------------------
@@ -112,6 +119,10 @@ class FilterConfig:
                      "init_tilt_sigma", "init_heading_sigma", "init_bias_sigma", "rest_tau"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: must be positive, got {getattr(self, name)!r}")
+        for name in ("acc_bias_gain", "mag_bias_gain"):
+            # twice the Kalman gain or more overshoots: each update then grows the bias error
+            if getattr(self, name) >= 2.0:
+                raise ValueError(f"{name}: must be below 2 (a scale of the Kalman gain), got {getattr(self, name)!r}")
 
     # -- kernel packing --------------------------------------------------------------------
     def to_params(self) -> np.ndarray:

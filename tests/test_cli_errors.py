@@ -112,6 +112,8 @@ def test_bad_configuration_and_outputs(tmp_path, capsys, m):
     _fails(capsys, ["replay", log, "--config", tmp_path / "broken.toml"], "broken.toml", "not valid TOML")
     (tmp_path / "neg.toml").write_text("[filter]\nacc_noise = -1.0\n")
     _fails(capsys, ["config", "--config", tmp_path / "neg.toml"], "acc_noise", "must not be negative")
+    (tmp_path / "gain.toml").write_text("[filter]\nmag_bias_gain = 2.5\n")
+    _fails(capsys, ["config", "--config", tmp_path / "gain.toml"], "mag_bias_gain", "must be below 2")
     _fails(
         capsys, ["replay", log, "--config", tmp_path / "none.toml"], "none.toml", "no such configuration file"
     )

@@ -230,3 +230,41 @@ def test_at_rest_the_estimate_stays_at_the_initial_tilt(config):
     # off by several degrees), and at the end the error is below the start's
     assert incl.max() <= incl[0] + 0.5 and incl[-1] < incl[0]
     assert r.flag("rest").any() and r.flag("zru_used").any()
+
+
+@pytest.mark.parametrize("sensor", ["acc", "mag"])
+def test_bias_gain_scales_only_what_the_update_teaches_the_bias(sensor):
+    """acc_bias_gain / mag_bias_gain scale the bias rows of that update's gain: the bias step
+    is exactly that fraction of the full one (zero leaves the bias and its covariance as
+    they were), the attitude step does not change, and P stays symmetric positive definite."""
+    tilt = quatlib.Exp(np.array([0.05, -0.03, 0.0]))
+    turn = quatlib.Exp(np.array([0.0, 0.0, 0.08]))
+    acc0, mag0 = np.array([0.0, 0.0, 9.81]), np.array([0.0, 20.0, -45.0])
+
+    def one_update(gain: float):
+        cfg = FilterConfig(
+            acc_lp_tau=0.0, acc_gate=0.0, mag_gate=0.0, mag_delay=0.0, **{f"{sensor}_bias_gain": gain}
+        )
+        f = Eskf(cfg)
+        f.initialize(np.zeros(3), acc0, mag0)
+        for _ in range(100):  # turning builds the attitude-bias correlations the update uses
+            f.predict(np.array([0.3, -0.2, 0.5]), 0.01)
+        q0, b0, P0 = f.q_wb, f.bias, f.covariance
+        # the same physical error for every gain: the measurement seen from a turned attitude
+        if sensor == "acc":
+            flags = f.update_acc(quatlib.rotate(quatlib.conjugate(quatlib.product(q0, tilt)), acc0), 0.01)
+        else:
+            flags = f.update_mag(quatlib.rotate(quatlib.conjugate(quatlib.product(turn, q0)), mag0))
+        assert f"{sensor}_used" in Eskf.flag_names(flags)
+        return quatlib.Log(quatlib.product(quatlib.conjugate(q0), f.q_wb)), f.bias - b0, f.covariance, P0
+
+    dth1, db1, _, _ = one_update(1.0)
+    assert np.linalg.norm(db1) > 1e-6
+    for gain in (0.0, 0.4):
+        dth, db, P, P0 = one_update(gain)
+        np.testing.assert_allclose(dth, dth1, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(db, gain * db1, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(P, P.T, atol=1e-18)
+        assert np.linalg.eigvalsh(P).min() > 0.0
+        if gain == 0.0:
+            np.testing.assert_array_equal(P[3:, 3:], P0[3:, 3:])

@@ -206,7 +206,7 @@ def test_two_row_attitude_update_equals_filterpy(trial):
     r = 1e-4
     s11, s12, s22 = cov.theta_stats2(_blocks(P), h1, h2, r)
     Pb, dx = cov.theta_update2(
-        _blocks(P), h1, h2, y[0], y[1], s11, s12, s22, (0.0, 0.0, 1.0), 0, (0.0, 0.0, 1.0), 0
+        _blocks(P), h1, h2, y[0], y[1], s11, s12, s22, (0.0, 0.0, 1.0), 0, (0.0, 0.0, 1.0), 0, 1.0
     )
     H = np.zeros((2, 6))
     H[0, :3], H[1, :3] = h1, h2
@@ -223,7 +223,7 @@ def test_one_row_attitude_update_equals_filterpy():
     h = tuple(RNG.standard_normal(3))
     y, r = 0.02, 3e-4
     s = cov.theta_stats1(_blocks(P), h, r)
-    Pb, dx = cov.theta_update1(_blocks(P), h, y, s, (0.0, 0.0, 1.0), 0, (0.0, 0.0, 1.0), 0)
+    Pb, dx = cov.theta_update1(_blocks(P), h, y, s, (0.0, 0.0, 1.0), 0, (0.0, 0.0, 1.0), 0, 1.0)
     H = np.zeros((1, 6))
     H[0, :3] = h
     x_ref, P_ref = _filterpy_update(P, H, [y], np.array([[r]]))
@@ -244,11 +244,11 @@ def test_zero_rate_update_equals_filterpy():
     assert nis == pytest.approx(np.array(y) @ np.linalg.solve(H @ P @ H.T + r * np.eye(3), y))
 
 
-@pytest.mark.parametrize("mode", [1, 2])
-def test_projected_gain_gets_the_joseph_covariance(mode):
+@pytest.mark.parametrize(("mode", "cb"), [(1, 1.0), (2, 1.0), (1, 0.3), (2, 0.0)])
+def test_projected_gain_gets_the_joseph_covariance(mode, cb):
     """With the gain projected (heading/tilt decoupling, attitude and bias rows each along
-    their own axis), P is what the Joseph form gives for that gain:
-    (I - K H) P (I - K H)^T + K R K^T, computed here with plain numpy."""
+    their own axis) and its bias rows scaled by cb, P is what the Joseph form gives for that
+    gain: (I - K H) P (I - K H)^T + K R K^T, computed here with plain numpy."""
     P = _spd(6)
     h1, h2 = tuple(RNG.standard_normal(3)), tuple(RNG.standard_normal(3))
     u = quatlib.normalize(np.r_[0.0, RNG.standard_normal(3)])[1:]
@@ -256,14 +256,16 @@ def test_projected_gain_gets_the_joseph_covariance(mode):
     r = 2e-4
     s11, s12, s22 = cov.theta_stats2(_blocks(P), h1, h2, r)
     ub = quatlib.normalize(np.r_[0.0, RNG.standard_normal(3)])[1:]
-    Pb, dx = cov.theta_update2(_blocks(P), h1, h2, y[0], y[1], s11, s12, s22, tuple(u), mode, tuple(ub), mode)
+    Pb, dx = cov.theta_update2(
+        _blocks(P), h1, h2, y[0], y[1], s11, s12, s22, tuple(u), mode, tuple(ub), mode, cb
+    )
     H = np.zeros((2, 6))
     H[0, :3], H[1, :3] = h1, h2
     K = P @ H.T @ np.linalg.inv(H @ P @ H.T + r * np.eye(2))
     proj = np.eye(3) - np.outer(u, u) if mode == 1 else np.outer(u, u)
     proj_b = np.eye(3) - np.outer(ub, ub) if mode == 1 else np.outer(ub, ub)
     K[:3] = proj @ K[:3]
-    K[3:] = proj_b @ K[3:]
+    K[3:] = cb * proj_b @ K[3:]
     I_KH = np.eye(6) - K @ H
     P_ref = I_KH @ P @ I_KH.T + K @ (r * np.eye(2)) @ K.T
     np.testing.assert_allclose(_full(Pb), P_ref, rtol=1e-9, atol=1e-16)

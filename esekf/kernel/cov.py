@@ -117,12 +117,12 @@ def _joseph_block(B, ki1, mj1, ki2, mj2, ai1, ai2, kj1, mi1, kj2, mi2):
 
 
 @kernel
-def theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, u, mode, ub, mode_b):
+def theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, u, mode, ub, mode_b, cb):
     """Joseph-form update for two rows on the attitude block; returns (P, dx = K y).
 
     u, mode: see :func:`project_gain`, for the attitude rows of the gain; ub, mode_b likewise
-    for its bias rows (the projected gain is not optimal, but the Joseph form gives the right
-    covariance for whatever gain is used).
+    for its bias rows, which are then scaled by cb (the projected or scaled gain is not
+    optimal, but the Joseph form gives the right covariance for whatever gain is used).
     """
     Ptt, Ptb, Pbb = Pb
     Pbt = m3.t(Ptb)
@@ -132,8 +132,8 @@ def theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, u, mode, ub, mode_b):
     i11, i12, i22 = s22 * di, -s12 * di, s11 * di
     k1t = project_gain(m3.lin2(i11, m1t, i12, m2t), u, mode)
     k2t = project_gain(m3.lin2(i12, m1t, i22, m2t), u, mode)
-    k1b = project_gain(m3.lin2(i11, m1b, i12, m2b), ub, mode_b)
-    k2b = project_gain(m3.lin2(i12, m1b, i22, m2b), ub, mode_b)
+    k1b = project_gain(m3.lin2(cb * i11, m1b, cb * i12, m2b), ub, mode_b)
+    k2b = project_gain(m3.lin2(cb * i12, m1b, cb * i22, m2b), ub, mode_b)
     # K S, kept explicit: this is what makes the expansion the Joseph form for any K.
     a1t = m3.lin2(s11, k1t, s12, k2t)
     a1b = m3.lin2(s11, k1b, s12, k2b)
@@ -156,17 +156,18 @@ def theta_stats1(Pb, h, r):
 
 
 @kernel
-def theta_update1(Pb, h, y, s, u, mode, ub, mode_b):
+def theta_update1(Pb, h, y, s, u, mode, ub, mode_b, cb):
     """Joseph-form update for one row on the attitude block; returns (P, dx).
 
-    u, mode: see :func:`project_gain`.
+    u, mode, ub, mode_b, cb: see :func:`theta_update2`.
     """
     Ptt, Ptb, Pbb = Pb
     mt = m3.mv(Ptt, h)
     mb = m3.mtv(Ptb, h)
     si = 1.0 / s
+    sb = cb * si
     kt = project_gain((mt[0] * si, mt[1] * si, mt[2] * si), u, mode)
-    kb = project_gain((mb[0] * si, mb[1] * si, mb[2] * si), ub, mode_b)
+    kb = project_gain((mb[0] * sb, mb[1] * sb, mb[2] * sb), ub, mode_b)
     # P - k m^T - m k^T + s k k^T (the Joseph form for any gain k)
     Ntt = m3.add_outer(m3.add_outer(m3.add_outer(Ptt, -1.0, kt, mt), -1.0, mt, kt), s, kt, kt)
     Ntb = m3.add_outer(m3.add_outer(m3.add_outer(Ptb, -1.0, kt, mb), -1.0, mt, kb), s, kt, kb)

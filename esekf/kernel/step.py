@@ -69,6 +69,8 @@ from esekf.kernel.layout import (
     P_ACC_LP_TAU,
     P_ACC_NOISE,
     P_ACC_RATE,
+    P_ACC_BIAS_GAIN,
+    P_MAG_BIAS_GAIN,
     P_ACC_SAT,
     P_DECOUPLE,
     P_GLOBAL,
@@ -579,7 +581,9 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     # decoupled: no heading from gravity; the bias rows stay whole (tilt observes the
     # horizontal bias, and through the correlations what it can of the rest)
     mode = 1 if p[P_DECOUPLE] > 0.5 else 0
-    Pb, dx = cov.theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, up, mode, up, 0)
+    Pb, dx = cov.theta_update2(
+        Pb, h1, h2, y1, y2, s11, s12, s22, up, mode, up, 0, p[P_ACC_BIAS_GAIN]
+    )
     return flags | F_ACC_USED, inject(x, Pb, dx, p)
 
 
@@ -722,9 +726,11 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
         else:
             s1 = cov.theta_stats1(Pb, h, var)
     if vector:
-        Pb, dx = cov.theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, up, mode, (R[6], R[7], R[8]), mode)
+        Pb, dx = cov.theta_update2(
+            Pb, h1, h2, y1, y2, s11, s12, s22, up, mode, (R[6], R[7], R[8]), mode, p[P_MAG_BIAS_GAIN]
+        )
     else:
-        Pb, dx = cov.theta_update1(Pb, h, y, s1, up, mode, (R[6], R[7], R[8]), mode)
+        Pb, dx = cov.theta_update1(Pb, h, y, s1, up, mode, (R[6], R[7], R[8]), mode, p[P_MAG_BIAS_GAIN])
     Pb = inject(x, Pb, dx, p)
     # Refine the reference from fields the filter trusted: a running mean at first, then
     # an exponential average with time constant mag_ref_tau.
