@@ -121,8 +121,9 @@ class FilterConfig:
                 raise ValueError(f"{name}: must be positive, got {getattr(self, name)!r}")
         for name in ("acc_bias_gain", "mag_bias_gain"):
             # twice the Kalman gain or more overshoots: each update then grows the bias error
-            if getattr(self, name) >= 2.0:
-                raise ValueError(f"{name}: must be below 2 (a scale of the Kalman gain), got {getattr(self, name)!r}")
+            v = getattr(self, name)
+            if v >= 2.0:
+                raise ValueError(f"{name}: must be below 2 (a scale of the Kalman gain), got {v!r}")
 
     # -- kernel packing --------------------------------------------------------------------
     def to_params(self) -> np.ndarray:
