@@ -81,15 +81,18 @@ def evaluate(
     """(K, L) objective of K configurations on L logs (degrees, or the NEES figure).
 
     "combined" is the 9D total RMSE plus the 6D inclination RMSE of the same configuration
-    run without its magnetometer: one parameter set good for both uses.
+    run without its magnetometer: one parameter set good for both uses. "balanced" counts the
+    6D inclination three times: 9D totals run about three times 6D inclinations (2.43 and
+    0.73 deg for vqf on BROAD), so that a relative change in either weighs about the same.
     """
     from esekf.run import run_batch
 
     if objective not in OBJECTIVES:
         raise ValueError(f"objective: expected one of {', '.join(OBJECTIVES)}, got {objective!r}")
     truths = truths if truths is not None else [log.truth_at_samples() for log in logs]
-    if objective == "combined":
-        return evaluate(logs, configs, "total", False, truths) + evaluate(
+    if objective in ("combined", "balanced"):
+        w6 = 3.0 if objective == "balanced" else 1.0
+        return evaluate(logs, configs, "total", False, truths) + w6 * evaluate(
             logs, configs, "inclination", True, truths
         )
     configs = [c.with_overrides(use_mag=False) if six_d else c for c in configs]

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 __all__ = ["DEFAULT_SPACE", "OBJECTIVES", "ParamRange"]
 
-OBJECTIVES = ("total", "inclination", "heading", "combined", "nees")
+OBJECTIVES = ("total", "inclination", "heading", "combined", "balanced", "nees")
 
 
 @dataclass(frozen=True)

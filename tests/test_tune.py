@@ -29,6 +29,25 @@ def test_folds_partition_the_logs():
     assert all(len(fold) >= 2 for fold in f)
 
 
+def test_combined_objectives_add_the_9d_total_and_the_6d_inclination(logs):
+    """combined = 9D total + 6D inclination, balanced = 9D total + 3 x 6D inclination, per
+    log, each scored as BROAD scores it (the 6D run without the magnetometer)."""
+    from esekf.metrics import score
+    from esekf.run import run_filter
+
+    c = FilterConfig(gyr_noise=1e-4, gyr_bias_rw=1e-5, gyr_rate_noise=0.0, mag_delay=0.0)
+    total = [score(run_filter(g, c).q_wb, g.truth_at_samples(), g.score_mask).total for g in logs]
+    c6 = c.with_overrides(use_mag=False)
+    incl = [
+        score(run_filter(g, c6).q_wb, g.truth_at_samples(), g.score_mask, six_d=True).inclination
+        for g in logs
+    ]
+    np.testing.assert_allclose(evaluate(logs, [c], "combined")[0], np.add(total, incl), rtol=1e-12)
+    np.testing.assert_allclose(
+        evaluate(logs, [c], "balanced")[0], np.add(total, np.multiply(3.0, incl)), rtol=1e-12
+    )
+
+
 def test_tuning_improves_a_poor_configuration(logs, tmp_path):
     # the simulated gyro (no magnetometer lag), but an accelerometer trusted through linear
     # acceleration

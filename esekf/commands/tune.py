@@ -21,12 +21,14 @@ HELP = "tune the filter's parameters against ground truth (optuna), cross-valida
 DESCRIPTION = """\
 Search the filter parameters that minimise an objective over LOG... (each with ground
 truth): the mean over the logs of BROAD's total, inclination or heading RMSE, "combined"
-(9D total plus 6D inclination: one set for both uses), or "nees" (how far the attitude
-NEES is from its expected value). optuna's TPE sampler proposes batches of configurations
-that run through the batched filter. With several logs, cross-validation reports how a
-configuration tuned on some logs does on the others (train and held-out scores); a final
-study on all logs gives the configuration written to --out, the TOML `replay --config`
-reads, with a plot of the objective over the trials and of the parameters' importance.
+(9D total plus 6D inclination: one set for both uses), "balanced" (the same with the 6D
+inclination counted three times, so that relative changes in both weigh about the same),
+or "nees" (how far the attitude NEES is from its expected value). optuna's TPE sampler
+proposes batches of configurations that run through the batched filter. With several
+logs, cross-validation reports how a configuration tuned on some logs does on the others
+(train and held-out scores); a final study on all logs gives the configuration written to
+--out, the TOML `replay --config` reads, with a plot of the objective over the trials and
+of the parameters' importance.
 
 Scale: --jobs N runs N worker processes on this machine; machines share one study through
 an RDB storage URL (--storage postgresql://user:pw@host/db, the same --study on each;
