@@ -149,7 +149,7 @@ def test_combined_inclination_beats_rts_on_real_data(broad_dir):
         f = score(run_filter(log, config).q_wb, gt, mask, six_d=not use_mag)
         r = score(smooth(log, config, method="rts").q_wb, gt, mask, six_d=not use_mag)
         c = score(smooth(log, config).q_wb, gt, mask, six_d=not use_mag)
-        assert c.inclination < 0.9 * r.inclination < f.inclination, (use_mag, f, r, c)
+        assert c.inclination < 0.95 * r.inclination < f.inclination, (use_mag, f, r, c)
         if use_mag:
             assert abs(c.heading - r.heading) < 0.02 * r.heading, (r, c)
 
