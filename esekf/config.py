@@ -60,7 +60,8 @@ class FilterConfig:
     acc_gate_timeout: float = 2.0  # s of continuous rejection after which samples are taken anyway
     acc_saturation: float = 156.0  # m/s^2 (16 g): any axis at or beyond this is not used
     # scale of the Kalman gain's bias rows in the accelerometer update (1: the gain the model
-    # gives; 0: the accelerometer never corrects the bias; below 2, or the bias overshoots)
+    # gives; 0: the accelerometer never corrects the bias; below 2, or the bias overshoots).
+    # The tuned default learns the bias faster than the model alone would.
     acc_bias_gain: float = 1.28
 
     # -- magnetometer ----------------------------------------------------------------------
