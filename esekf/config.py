@@ -77,9 +77,9 @@ class FilterConfig:
     # turned forward by the gyro over that time (negative: the field leads). `esekf info`
     # estimates it from a log.
     mag_delay: float = 0.0128
-    # likewise for the magnetometer update (it sees the bias only along up); 0: the field
-    # corrects the heading but never the bias, so a disturbance the detectors miss is not
-    # learned as gyro bias and carried on after the disturbance is gone
+    # scale of the Kalman gain's bias rows in the magnetometer update (as acc_bias_gain; it
+    # sees the bias only along up). 0: the field corrects the heading but never the bias, so
+    # a disturbance the detectors miss is not learned as gyro bias and kept after it is gone
     mag_bias_gain: float = 0.0
 
     # -- rest detection and zero-rate update ------------------------------------------------

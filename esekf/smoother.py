@@ -29,15 +29,16 @@ Why both. The accelerometer update uses a low-passed specific force: its noise i
 over seconds, which RTS (white noise by assumption) cannot undo, while the forward and the
 backward filters see disjoint past and future windows whose errors are nearly independent.
 On the 19 BROAD development trials the fused inclination is far better than RTS's (6D,
-shipped defaults: 0.53 against 0.66 degrees). The heading is the other way round (9D
-heading: 1.59 against 1.51). The magnetometer's disturbance defences learn the field
+shipped defaults: 0.54 against 0.62 degrees). The heading is the other way round (9D
+heading: 1.49 against 1.48 now; 1.59 against 1.51 with the defaults before the bias
+gains). The magnetometer's disturbance defences learn the field
 reference from the start of the log; the backward filter learns it from the end, and has
 been seen holding a few degrees of heading error with a tenth of a degree of sigma (trial
 01), which the fusion then trusts. So ``method="combined"`` (the default) keeps the fused
 attitude's inclination and the RTS attitude's heading: the fused quaternion turned about
 the world vertical by the twist that separates it from the RTS one (turning about the
-vertical leaves the inclination unchanged). On the same trials: 9D total 1.63 (RTS 1.69,
-two-filter 1.71).
+vertical leaves the inclination unchanged). On the same trials: 9D total 1.61 (RTS 1.65,
+two-filter 1.62).
 
 Memory: at most about 1.7 kB per sample (six 6x6 matrices), so a 1M-sample log needs 1.7 GB.
 """
@@ -361,12 +362,12 @@ def _align_heading(q_f_last, q_b, P_b, global_error):
     """Turn the backward trajectory about the world vertical onto the forward heading at the
     last sample (6D: the backward filter's heading is arbitrary and unobservable)."""
     e = quatlib.product(q_f_last, quatlib.conjugate(q_b[-1]))
-    psi = 2.0 * np.arctan2(e[3], e[0])
-    q_b = quatlib.product(quatlib.Exp(np.array([0.0, 0.0, psi])), q_b)
+    turn = quatlib.Exp(np.array([0.0, 0.0, 2.0 * np.arctan2(e[3], e[0])]))
+    q_b = quatlib.product(turn, q_b)
     if global_error:
         # a world-frame error turns with the world: Rz P Rz^T on the attitude rows/columns
         T = np.eye(6)
-        T[0:3, 0:3] = quatlib.to_matrix(quatlib.Exp(np.array([0.0, 0.0, psi])))
+        T[0:3, 0:3] = quatlib.to_matrix(turn)
         P_b = T @ P_b @ T.T
     return np.ascontiguousarray(q_b), P_b
 

@@ -581,9 +581,7 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     # decoupled: no heading from gravity; the bias rows stay whole (tilt observes the
     # horizontal bias, and through the correlations what it can of the rest)
     mode = 1 if p[P_DECOUPLE] > 0.5 else 0
-    Pb, dx = cov.theta_update2(
-        Pb, h1, h2, y1, y2, s11, s12, s22, up, mode, up, 0, p[P_ACC_BIAS_GAIN]
-    )
+    Pb, dx = cov.theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, up, mode, up, 0, p[P_ACC_BIAS_GAIN])
     return flags | F_ACC_USED, inject(x, Pb, dx, p)
 
 
