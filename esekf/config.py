@@ -91,6 +91,14 @@ class FilterConfig:
     zru_noise: float = 0.0116  # rad/s, per-sample std of the zero-rate measurement
     zru_period: float = 0.1  # s, zero-rate updates use the mean gyro over blocks this long
 
+    # -- output ----------------------------------------------------------------------------
+    # s the IMU's samples lag the motion they measure (the sensor's own filtering, or its
+    # clock against a reference's); the reported attitude is the state turned forward over
+    # that time by the bias-corrected gyro (negative: the samples lead). The state, its
+    # covariance and the updates are unchanged. BROAD's samples lag its optical reference by
+    # about 0.7 samples (docs/benchmarks.md); 0 reports the state itself.
+    imu_delay: float = 0.00252
+
     # -- initialisation --------------------------------------------------------------------
     init_tilt_sigma: float = 0.05  # rad, initial roll/pitch std
     init_heading_sigma: float = 0.2  # rad, initial heading std (9D)
@@ -112,7 +120,7 @@ class FilterConfig:
             if f.type in ("float", float):
                 if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
                     raise ValueError(f"{f.name}: expected a finite number, got {v!r}")
-                if f.name not in ("acc_gate", "mag_gate", "mag_delay") and v < 0:
+                if f.name not in ("acc_gate", "mag_gate", "mag_delay", "imu_delay") and v < 0:
                     raise ValueError(f"{f.name}: must not be negative, got {v!r}")
         if self.acc_lp_order not in (1.0, 2.0):
             raise ValueError(f"acc_lp_order: expected 1 or 2, got {self.acc_lp_order!r}")
@@ -120,6 +128,9 @@ class FilterConfig:
                      "init_tilt_sigma", "init_heading_sigma", "init_bias_sigma", "rest_tau"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name}: must be positive, got {getattr(self, name)!r}")
+        if abs(self.imu_delay) > 1.0:
+            # a sensor's filtering or clock offset is milliseconds: seconds is a unit mistake
+            raise ValueError(f"imu_delay: expected seconds, at most 1 either way, got {self.imu_delay!r}")
         for name in ("acc_bias_gain", "mag_bias_gain"):
             # twice the Kalman gain or more overshoots: each update then grows the bias error
             v = getattr(self, name)

@@ -45,6 +45,9 @@ class Eskf:
         self.config = config or FilterConfig()
         self._p = self.config.to_params()
         self._x, self._P, self._aux, self._rec = new_state(self._p)
+        # q_wb after step() is the loop's own output row (bit for bit the whole-log run's);
+        # after the separate parts it is computed from the state
+        self._q_fresh = False
         # one-sample buffers for step(): the whole-log loop, run over one row
         self._buf = {
             "dt": np.zeros(1),
@@ -63,6 +66,7 @@ class Eskf:
     # -- the steps -------------------------------------------------------------------------
     def initialize(self, gyr, acc, mag=None) -> int:
         """Attitude from one accelerometer (and magnetometer) sample; returns flags."""
+        self._q_fresh = False
         from esekf.kernel.step import initialize
 
         has_mag = mag is not None
@@ -73,12 +77,14 @@ class Eskf:
 
     def predict(self, gyr, dt: float) -> int:
         """Propagate over dt seconds with this gyro sample (the interval it ends)."""
+        self._q_fresh = False
         from esekf.kernel.step import predict
 
         return int(predict(self._x, self._P, self._aux, self._p, _vec3(gyr, "gyr"), float(dt)))
 
     def update_rest(self, gyr, acc, dt: float) -> int:
         """Rest detection; at rest, the zero-rate update of the gyro bias."""
+        self._q_fresh = False
         from esekf.kernel.step import update_rest
 
         return int(
@@ -96,12 +102,14 @@ class Eskf:
 
     def update_acc(self, acc, dt: float) -> int:
         """Gravity-direction update (dt: time since the previous accelerometer sample)."""
+        self._q_fresh = False
         from esekf.kernel.step import update_acc
 
         return int(update_acc(self._x, self._P, self._aux, self._rec, self._p, _vec3(acc, "acc"), float(dt)))
 
     def update_mag(self, mag) -> int:
         """Magnetometer update (heading or field direction, per the configuration)."""
+        self._q_fresh = False
         from esekf.kernel.step import update_mag
 
         return int(update_mag(self._x, self._P, self._aux, self._rec, self._p, _vec3(mag, "mag")))
@@ -119,6 +127,7 @@ class Eskf:
         if mag is not None:
             b["mag"][0] = _vec3(mag, "mag")
         b["mag_new"][0] = mag is not None
+        self._q_fresh = True
         run_log(
             b["dt"],
             b["gyr"],
@@ -146,13 +155,20 @@ class Eskf:
 
     @property
     def q(self) -> np.ndarray:
-        """The state quaternion in the configured convention (Hamilton q_wb or JPL q_bw)."""
+        """The state quaternion in the configured convention (Hamilton q_wb or JPL q_bw), not
+        carried over ``imu_delay`` (see :attr:`q_wb`)."""
         return self._x[layout.X_Q : layout.X_Q + 4].copy()
 
     @property
     def q_wb(self) -> np.ndarray:
-        """Hamilton, wxyz, body-to-world, whatever the convention."""
-        q = self.q
+        """The reported attitude: Hamilton, wxyz, body-to-world, whatever the convention;
+        the state turned forward over ``imu_delay`` (the state itself when it is 0)."""
+        if self._q_fresh:
+            q = self._buf["q"][0].copy()
+        else:
+            from esekf.kernel.step import reported_q
+
+            q = np.array(reported_q(self._x, self._aux, self._p))
         return quatlib.jpl_bw_to_hamilton_wb(q) if self.config.convention == "jpl" else q
 
     @property

@@ -10,7 +10,9 @@ the given noise densities would report:
 - accelerometer: a_m = R_wb^T (g e_z + a_lin) + n_a, with linear acceleration episodes a_lin;
 - magnetometer (uT): m = R_wb^T m_w + d + n_m, with disturbance episodes d (world-fixed
   offsets, e.g. a piece of steel nearby); with mag_delay_s, R_wb is the attitude that long
-  before the row (a magnetometer that lags the gyro).
+  before the row (a magnetometer that lags the gyro);
+- with imu_delay_s, the truth returned for each row is the attitude that long after the one
+  the row's samples describe (an IMU that lags its reference).
 
 ``simulate(SimConfig(...))`` returns a :class:`Simulation`: an :class:`esekf.log.ImuLog`
 (with ground truth and a movement mask) plus the true bias, rate, linear acceleration and
@@ -59,6 +61,9 @@ class SimConfig:
     mag_disturbance_ut: float = 20.0
     mag_disturbance_s: float = 5.0
     mag_delay_s: float = 0.0  # the magnetometer reads the field this long before each row
+    # the whole IMU lags the reference: the truth of each row is the attitude this long after
+    # the one the row's samples were made from (a sensor's filtering, a clock offset)
+    imu_delay_s: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,6 +76,15 @@ class Simulation:
     lin_acc_w: np.ndarray  # true linear acceleration (N, 3), world frame
     mag_disturbed: np.ndarray  # (N,) bool
     moving: np.ndarray  # (N,) bool
+
+
+def _shifted(q: np.ndarray, samples: float) -> np.ndarray:
+    """The attitude `samples` rows later than each row (earlier if negative), between the two
+    true samples around it (held at the ends)."""
+    n = q.shape[0]
+    f = np.clip(np.arange(n) + samples, 0.0, n - 1.0)
+    i0 = np.minimum(np.floor(f).astype(int), n - 2)
+    return quatlib.slerp(q[i0], q[i0 + 1], f - i0)
 
 
 def _smooth_noise(rng: np.random.Generator, n: int, dt: float, bandwidth_hz: float) -> np.ndarray:
@@ -182,13 +196,10 @@ def simulate(cfg: SimConfig | None = None) -> Simulation:
         v = rng.standard_normal(3)
         d_w[sel] = cfg.mag_disturbance_ut * v / np.linalg.norm(v)
         disturbed |= sel
-    R_mag = R
-    if cfg.mag_delay_s > 0.0:
-        # the attitude mag_delay_s before each row, between the two true samples around it
-        f = np.clip(np.arange(n) - cfg.mag_delay_s / dt, 0.0, n - 1.0)
-        i0 = np.minimum(np.floor(f).astype(int), n - 2)
-        R_mag = quatlib.to_matrix(quatlib.slerp(q[i0], q[i0 + 1], f - i0))
+    R_mag = R if cfg.mag_delay_s <= 0.0 else quatlib.to_matrix(_shifted(q, -cfg.mag_delay_s / dt))
     mag = np.einsum("nji,nj->ni", R_mag, m_w + d_w) + rng.normal(0.0, cfg.mag_noise, (n, 3))
+    if cfg.imu_delay_s != 0.0:
+        q = _shifted(q, cfg.imu_delay_s / dt)
 
     log = ImuLog(
         t_ns=t_ns,

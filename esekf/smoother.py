@@ -25,20 +25,29 @@ filter's gyro bias is minus the forward one; without a magnetometer its heading 
 arbitrary and is first turned (about the vertical, which the filter cannot see) onto the
 forward heading at the last sample.
 
-Why both. The accelerometer update uses a low-passed specific force: its noise is coloured
-over seconds, which RTS (white noise by assumption) cannot undo, while the forward and the
-backward filters see disjoint past and future windows whose errors are nearly independent.
-On the 19 BROAD development trials the fused inclination is far better than RTS's (6D,
-shipped defaults: 0.54 against 0.62 degrees). The heading is the other way round (9D
-heading: 1.49 against 1.48 now; 1.59 against 1.51 with the defaults before the bias
-gains). The magnetometer's disturbance defences learn the field
-reference from the start of the log; the backward filter learns it from the end, and has
-been seen holding a few degrees of heading error with a tenth of a degree of sigma (trial
-01), which the fusion then trusts. So ``method="combined"`` (the default) keeps the fused
-attitude's inclination and the RTS attitude's heading: the fused quaternion turned about
-the world vertical by the twist that separates it from the RTS one (turning about the
-vertical leaves the inclination unchanged). On the same trials: 9D total 1.61 (RTS 1.65,
-two-filter 1.62).
+Why both, and how they are combined. The figures below are the 19 BROAD development
+trials with the shipped defaults (docs/benchmarks.md), mean RMSE in degrees.
+- Heading: the magnetometer's disturbance defences learn the field reference from the start
+  of the log, the backward filter from the end. It has been seen holding a few degrees of
+  heading error with a tenth of a degree of sigma (trial 01), which the fusion then trusts.
+  So RTS gives the heading (9D heading 1.41, two-filter 1.44).
+- Inclination: the two are about equally good (6D 0.44 RTS, 0.46 two-filter) and their
+  errors are far from equal sample by sample: RTS is better on the disturbed trials, the
+  fusion on the fast ones. Their mean is better than either, 6D 0.41.
+- Hence ``method="average"`` (the default): the inclination of the geodesic midpoint of
+  the RTS and the two-filter attitudes, with the RTS heading (the midpoint turned about
+  the world vertical onto the RTS heading; that turn leaves the inclination unchanged).
+  9D total 1.50 against RTS 1.52 and two-filter 1.55. ``"combined"`` keeps the two-filter
+  inclination with the RTS heading instead.
+- The reported attitude is carried over ``imu_delay`` once, after smoothing, by the rate of
+  the interval the delay reaches into (the next sample's gyro).
+- A correction to what this module said before ``imu_delay`` existed: there the two-filter
+  inclination was far better than RTS's (0.54 against 0.62), and I put that down to the
+  low-passed accelerometer's coloured noise, which RTS assumes white. Most of the gap was
+  BROAD's IMU lagging its reference by about 0.7 samples, which costs RTS more than the
+  fusion: the backward filter's estimates lag the reference less (6D, the output shift
+  that scores best is half a sample for it, 0.75 for the forward filter). With the lag
+  compensated, RTS gained 0.18 and the fusion 0.08.
 
 Memory: at most about 1.7 kB per sample (six 6x6 matrices), so a 1M-sample log needs 1.7 GB.
 """
@@ -326,7 +335,7 @@ def _with_heading_of(q_tilt, q_heading, out):
         out[k] = q / np.sqrt(np.sum(q * q))
 
 
-METHODS = ("combined", "rts", "two-filter")
+METHODS = ("average", "combined", "rts", "two-filter")
 
 
 def _reversed(t_ns, gyr, acc, mag, mag_new):
@@ -350,7 +359,9 @@ def _backward_filter(log: ImuLog, config: FilterConfig):
     mag, mag_new = (log.mag_b, log.mag_new) if config.use_mag else (None, None)
     t_r, g_r, a_r, m_r, mn_r = _reversed(log.t_ns, log.gyr_b, log.acc_b, mag, mag_new)
     # a field that lags the gyro forwards is ahead of it backwards
-    back = config.with_overrides(mag_delay=-config.mag_delay)
+    # the state itself, not the reported attitude: smooth() carries the fused result over
+    # imu_delay once, forwards
+    back = config.with_overrides(mag_delay=-config.mag_delay, imu_delay=0.0)
     r = run_arrays(t_r, g_r, a_r, m_r, mn_r, back, store_cov=True)
     cov = r.cov[::-1].copy()
     cov[:, 0:3, 3:6] *= -1.0
@@ -372,12 +383,29 @@ def _align_heading(q_f_last, q_b, P_b, global_error):
     return np.ascontiguousarray(q_b), P_b
 
 
-def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "combined") -> Results:
+def _carried(q_wb, b, gyr, delay_s):
+    """The smoothed attitudes turned forward over delay_s (``imu_delay``), as the filter
+    reports its own (esekf.kernel.step.reported_q), but offline: by the rate of the interval
+    the delay reaches into, the next sample's gyro for a lag (the last sample keeps its own)
+    and this sample's for a lead. Non-finite gyro samples turn nothing."""
+    if delay_s == 0.0:
+        return q_wb
+    w = gyr.copy()
+    if delay_s > 0.0:
+        w[:-1] = gyr[1:]
+    w = np.where(np.isfinite(w), w - b, 0.0)
+    return quatlib.normalize(quatlib.product(q_wb, quatlib.Exp(w * delay_s)))
+
+
+def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "average") -> Results:
     """Smoothed attitude, bias and sigma per sample over a whole log (see the module
-    docstring). method: ``"combined"`` (default: the two-filter inclination with the RTS
-    heading and bias), ``"rts"`` or ``"two-filter"``. sigma: the attitude's from the fused
-    two-filter covariance (RTS's for ``"rts"``), the bias's from the method that gave the
-    bias. The innovations and flags are the forward pass's."""
+    docstring). method: ``"average"`` (default: the mean inclination of RTS and the
+    two-filter fusion, with the RTS heading and bias), ``"combined"`` (the two-filter
+    inclination with the RTS heading and bias), ``"rts"`` or ``"two-filter"``. sigma: the
+    attitude's from the fused two-filter covariance (RTS's for ``"rts"``; for ``"average"``
+    the mean of the two variances, a bound on the midpoint's whatever the two errors'
+    correlation), the bias's from the method that gave the bias. The innovations and flags
+    are the forward pass's."""
     from esekf.kernel.loop import new_state, run_log_recording, time_steps
 
     if method not in METHODS:
@@ -423,11 +451,21 @@ def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "co
         P_s = P_prior  # free once the RTS pass is done: reuse its memory
         _fuse(q, b, P_post, q_b, b_b, P_b, global_error, q_s, b_s, P_s)
     var = np.einsum("nii->ni", P_s).copy()  # einsum gives a view of the diagonals
-    if method == "combined":
+    if method == "average":
+        # the geodesic midpoint; (P_a + P_b) / 2 bounds the midpoint's variance whatever
+        # the two errors' correlation, since ((s_a + s_b) / 2)^2 <= (s_a^2 + s_b^2) / 2
+        e = quatlib.Log(quatlib.product(quatlib.conjugate(q_r), q_s))
+        mid = quatlib.normalize(quatlib.product(q_r, quatlib.Exp(0.5 * e)))
+        _with_heading_of(mid, q_r, q_s)  # the RTS heading, as for "combined"
+        var[:, 0:3] = 0.5 * (var[:, 0:3] + np.einsum("nii->ni", P_r[:, 0:3, 0:3]))
+        b_s = b_r
+        var[:, 3:6] = np.einsum("nii->ni", P_r[:, 3:6, 3:6])
+    elif method == "combined":
         _with_heading_of(q_s.copy(), q_r, q_s)
         # the bias (and its sigma) from RTS: better than the fused one on simulated truth
         b_s = b_r
         var[:, 3:6] = np.einsum("nii->ni", P_r[:, 3:6, 3:6])
+    q_s = _carried(q_s, b_s, log.gyr_b, config.imu_delay)
     return from_kernel(
         log.t_ns,
         q_s,

@@ -52,4 +52,5 @@ DEFAULT_SPACE: dict[str, ParamRange] = {
     "rest_acc": ParamRange(0.05, 2.0, log=True),
     "rest_time": ParamRange(0.2, 5.0, log=True),
     "zru_noise": ParamRange(1e-3, 0.2, log=True),
+    "imu_delay": ParamRange(-0.005, 0.01),
 }

@@ -31,6 +31,9 @@ from esekf.run import run_filter
 ALL = ["eskf", "vqf", "madgwick", "imufusion"]
 # every filter run_all knows (bench_broad runs ALL by default; contest.py runs them all)
 KNOWN = ["eskf", "eskf-smooth", "vqf", "vqf-offline", "vqf-basic", "madgwick", "imufusion"]
+# the same with the IMU's lag left alone (ESKF, imu_delay = 0) and with the ESKF's imu_delay
+# applied to vqf's output too (peers.carried): how much of a result is the lag's
+LAG_VARIANTS = ["eskf-nodelay", "eskf-smooth-nodelay", "vqf+delay", "vqf-offline+delay"]
 
 
 def run_all(filters: list[str], config: FilterConfig, files: list[Path]) -> dict:
@@ -44,23 +47,28 @@ def run_all(filters: list[str], config: FilterConfig, files: list[Path]) -> dict
         g, a, m, rate = log.gyr_b, log.acc_b, log.mag_b, log.rate_hz
         for f in filters:
             t0 = time.perf_counter()
-            if f == "eskf":
-                q9 = run_filter(log, config).q_wb
-                q6 = run_filter(log, config.with_overrides(use_mag=False)).q_wb
-            elif f == "eskf-smooth":
+            c = config.with_overrides(imu_delay=0.0) if f.endswith("-nodelay") else config
+            if f in ("eskf", "eskf-nodelay"):
+                q9 = run_filter(log, c).q_wb
+                q6 = run_filter(log, c.with_overrides(use_mag=False)).q_wb
+            elif f in ("eskf-smooth", "eskf-smooth-nodelay"):
                 from esekf.smoother import smooth
 
-                q9 = smooth(log, config).q_wb
-                q6 = smooth(log, config.with_overrides(use_mag=False)).q_wb
-            elif f in ("vqf", "vqf-offline", "vqf-basic"):
-                kind = {"vqf": "VQF", "vqf-offline": "offlineVQF", "vqf-basic": "BasicVQF"}[f]
+                q9 = smooth(log, c).q_wb
+                q6 = smooth(log, c.with_overrides(use_mag=False)).q_wb
+            elif f.removesuffix("+delay") in ("vqf", "vqf-offline", "vqf-basic"):
+                base = f.removesuffix("+delay")
+                kind = {"vqf": "VQF", "vqf-offline": "offlineVQF", "vqf-basic": "BasicVQF"}[base]
                 q9, q6 = peers.vqf(g, a, m, rate, kind=kind), peers.vqf(g, a, None, rate, kind=kind)
+                if f.endswith("+delay"):
+                    off = kind == "offlineVQF"
+                    q9, q6 = (peers.carried(q, g, config.imu_delay, offline=off) for q in (q9, q6))
             elif f == "madgwick":
                 q9, q6 = peers.madgwick(g, a, m, rate), peers.madgwick(g, a, None, rate)
             elif f == "imufusion":
                 q9, q6 = peers.imufusion(g, a, m, rate), peers.imufusion(g, a, None, rate)
             else:
-                raise SystemExit(f"unknown filter {f}; known: {', '.join(KNOWN)}")
+                raise SystemExit(f"unknown filter {f}; known: {', '.join(KNOWN + LAG_VARIANTS)}")
             timing[f] += time.perf_counter() - t0
             res[f][log.name] = {"9d": score(q9, gt, mask), "6d": score(q6, gt, mask, six_d=True)}
         print(
@@ -76,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--filters",
         default=",".join(ALL),
-        help=f"comma-separated, from {','.join(KNOWN)} (default: {','.join(ALL)})",
+        help=f"comma-separated, from {','.join(KNOWN + LAG_VARIANTS)} (default: {','.join(ALL)})",
     )
     ap.add_argument("--trials", help="comma-separated trial name prefixes (default: all in the folder)")
     ap.add_argument("--json", help="also write all figures to this JSON file")

@@ -5,7 +5,10 @@ The ESKF with its shipped default configuration (or --config), and its smoother,
 against vqf (VQF, offlineVQF, BasicVQF with their defaults), ahrs' Madgwick (beta 0.12) and
 x-io's Fusion (imufusion), all scored with BROAD's metric (esekf.metrics): mean 9D total,
 heading and inclination RMSE; 6D inclination; and per group, the ESKF against VQF and the
-smoother against offlineVQF, with the difference. Groups: BROAD's trials.json.
+smoother against offlineVQF, with the difference. Groups: BROAD's trials.json. With a
+nonzero imu_delay, also the ESKF and its smoother without it, and vqf's VQF and offlineVQF
+with it (their output turned forward the same way), so that what the lag compensation
+contributes is on the table (--skip lag leaves them out).
 
     python scripts/contest.py [--config FILE.toml] [--json OUT] [--skip madgwick,imufusion]
 """
@@ -22,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import broad_common as bc
-from bench_broad import KNOWN, run_all
+from bench_broad import KNOWN, LAG_VARIANTS, run_all
 
 from esekf.config import FilterConfig, load_config
 
@@ -40,30 +43,39 @@ def main(argv: list[str] | None = None) -> int:
     config = load_config(args.config) if args.config else FilterConfig()
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     filters = [f for f in KNOWN if f not in skip]
+    lag = [f for f in LAG_VARIANTS if f not in skip and "lag" not in skip] if config.imu_delay else []
     files = bc.trial_files()
     groups = bc.trial_groups()
-    res = run_all(filters, config, files)["scores"]
+    res = run_all(filters + lag, config, files)["scores"]
 
     def mean(f: str, mode: str, what: str) -> float:
         return float(np.mean([getattr(v[mode], what) for v in res[f].values()]))
 
-    rows = [
-        (
-            f,
-            [
-                f"{mean(f, '9d', 'total'):.2f}",
-                f"{mean(f, '9d', 'heading'):.2f}",
-                f"{mean(f, '9d', 'inclination'):.2f}",
-                f"{mean(f, '6d', 'inclination'):.2f}",
-            ],
+    def rows(names: list[str]) -> list[tuple[str, list[str]]]:
+        return [
+            (
+                f,
+                [
+                    f"{mean(f, '9d', 'total'):.2f}",
+                    f"{mean(f, '9d', 'heading'):.2f}",
+                    f"{mean(f, '9d', 'inclination'):.2f}",
+                    f"{mean(f, '6d', 'inclination'):.2f}",
+                ],
+            )
+            for f in names
+        ]
+
+    header = ["filter", "9D total", "9D heading", "9D incl.", "6D incl."]
+    bc.print_table(f"BROAD development trials ({len(files)}): mean RMSE, degrees", rows(filters), header)
+    if lag:
+        pairs = ["eskf", "eskf-nodelay", "vqf", "vqf+delay", "eskf-smooth", "eskf-smooth-nodelay",
+                 "vqf-offline", "vqf-offline+delay"]
+        bc.print_table(
+            f"The IMU's lag: the ESKF without its imu_delay ({config.imu_delay * 1e3:.2f} ms), and "
+            "vqf's output turned forward by it (peers.carried)",
+            rows([f for f in pairs if f in res]),
+            header,
         )
-        for f in filters
-    ]
-    bc.print_table(
-        f"BROAD development trials ({len(files)}): mean RMSE, degrees",
-        rows,
-        ["filter", "9D total", "9D heading", "9D incl.", "6D incl."],
-    )
 
     def group_table(a: str, b: str, mode: str, what: str, title: str) -> None:
         ga = bc.group_means({t: getattr(v[mode], what) for t, v in res[a].items()}, groups)
@@ -93,9 +105,9 @@ def main(argv: list[str] | None = None) -> int:
             "inclination",
             "6D inclination RMSE per group: ESKF smoother against offlineVQF",
         )
-    bc.print_per_trial(res, filters)
+    bc.print_per_trial(res, filters + lag)
     if args.json:
-        bc.write_json(args.json, res, filters)
+        bc.write_json(args.json, res, filters + lag)
     return 0
 
 

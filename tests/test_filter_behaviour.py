@@ -243,7 +243,8 @@ def test_bias_gain_scales_only_what_the_update_teaches_the_bias(sensor):
 
     def one_update(gain: float):
         cfg = FilterConfig(
-            acc_lp_tau=0.0, acc_gate=0.0, mag_gate=0.0, mag_delay=0.0, **{f"{sensor}_bias_gain": gain}
+            acc_lp_tau=0.0, acc_gate=0.0, mag_gate=0.0, mag_delay=0.0, imu_delay=0.0,
+            **{f"{sensor}_bias_gain": gain},
         )
         f = Eskf(cfg)
         f.initialize(np.zeros(3), acc0, mag0)

@@ -27,12 +27,13 @@ def matched(sc: SimConfig, **kw) -> FilterConfig:
     """The filter configuration whose noise model is the simulator's, with the
     real-world defences (low-pass, inflation, gates) off: they exist for data the white-noise
     model does not describe. Nor does the simulator's sensor have the shipped defaults' BROAD
-    traits: no magnetometer lag, no rate-proportional gyro error, and with white noise the
+    traits: no IMU or magnetometer lag, no rate-proportional gyro error, and with white noise the
     Kalman gain on the bias is the right one."""
     return FilterConfig(
         gyr_noise=sc.gyr_noise,
         gyr_rate_noise=0.0,
         mag_delay=sc.mag_delay_s,
+        imu_delay=sc.imu_delay_s,
         acc_bias_gain=1.0,
         mag_bias_gain=1.0,
         gyr_bias_rw=sc.gyr_bias_rw,

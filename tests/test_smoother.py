@@ -1,7 +1,7 @@
 """The smoothers (RTS, two-filter, and their combination): better than the forward filter
 where the model holds, the backward filter integrating the log exactly backwards, and
-consistent in both conventions and error definitions; on real BROAD data, the combined
-smoother's inclination better than RTS's."""
+consistent in both conventions and error definitions; on real BROAD data, the default
+smoother's inclination better than both RTS's and the two-filter fusion's."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def sim():
 
 
 # the simulated gyro's own noise levels, and none of the BROAD sensor's traits (the
-# simulated magnetometer does not lag, the gyro has no rate-proportional error, and with
+# simulated IMU and magnetometer do not lag, the gyro has no rate-proportional error, and with
 # white measurement noise the Kalman gain on the bias is the right one); the real-data
 # defences left as shipped
 SIM_NOISE = {
@@ -44,6 +44,7 @@ SIM_NOISE = {
     "gyr_bias_rw": 1e-5,
     "gyr_rate_noise": 0.0,
     "mag_delay": 0.0,
+    "imu_delay": 0.0,
     "acc_bias_gain": 1.0,
     "mag_bias_gain": 1.0,
 }
@@ -58,11 +59,13 @@ def test_smoother_beats_the_filter_on_simulated_truth(sim, config, method):
     s = smooth(sim.log, config, method=method)
     sf = score(f.q_wb, sim.q_wb, sim.moving)
     ss = score(s.q_wb, sim.q_wb, sim.moving)
-    # the two-filter heading is its weak part (see esekf.smoother), hence "combined"
+    # the two-filter heading is its weak part (see esekf.smoother), hence the RTS heading
+    # in "combined" and "average"
     assert ss.total < (0.95 if method == "two-filter" else 0.8) * sf.total
     assert ss.inclination < 0.7 * sf.inclination
     # On this simulation RTS's bias is the better one (under half the filter's error; the
-    # fused one's 0.7-0.85 of it, by configuration), which is why "combined" takes RTS's.
+    # fused one's 0.7-0.85 of it, by configuration), which is why "combined" and "average"
+    # take RTS's.
     bias_gain = 0.9 if method == "two-filter" else 0.5
     assert np.abs(s.bias - sim.bias).mean() < bias_gain * np.abs(f.bias - sim.bias).mean()
     if method == "rts":
@@ -74,23 +77,36 @@ def test_smoother_beats_the_filter_on_simulated_truth(sim, config, method):
     assert s.meta["smoothed"] == method
 
 
-def test_combined_keeps_the_rts_heading_and_the_two_filter_inclination(sim):
+@pytest.mark.parametrize("method", ["combined", "average"])
+def test_combined_and_average_keep_the_rts_heading(sim, method):
+    """combined: the two-filter inclination; average: the inclination of the geodesic
+    midpoint of RTS and the two-filter attitude (by scipy: half the relative rotation
+    vector); both the RTS heading."""
+    from scipy.spatial.transform import Rotation
+
     config = FilterConfig(**SIM_NOISE)
     rts = smooth(sim.log, config, method="rts").q_wb
     two = smooth(sim.log, config, method="two-filter").q_wb
-    comb = smooth(sim.log, config, method="combined").q_wb
+    comb = smooth(sim.log, config, method=method).q_wb
+    if method == "combined":
+        tilt_from = two
+    else:
+        ra, rb = (Rotation.from_quat(quatlib.wxyz_to_xyzw(q)) for q in (rts, two))
+        mid = ra * Rotation.from_rotvec(0.5 * (ra.inv() * rb).as_rotvec())
+        tilt_from = quatlib.xyzw_to_wxyz(mid.as_quat())
     # inclination: where the world's up axis lies in body coordinates
     up = np.array([0.0, 0.0, 1.0])
 
     def body_up(q):
         return quatlib.rotate(quatlib.conjugate(q), up)
 
-    np.testing.assert_allclose(body_up(comb), body_up(two), atol=1e-9)
+    np.testing.assert_allclose(body_up(comb), body_up(tilt_from), atol=1e-9)
     # heading: comb differs from rts by a swing only (the twist about the vertical is zero)
     e = quatlib.product(rts, quatlib.conjugate(comb))
     twist = 2.0 * np.arctan2(e[:, 3], e[:, 0])
     assert np.abs(np.angle(np.exp(1j * twist))).max() < 1e-9
     assert quatlib.angle_between(comb, two).max() > 1e-6  # and the two differ: a real choice
+    assert quatlib.angle_between(comb, rts).max() > 1e-6
 
 
 def test_reversed_log_integrates_backwards_exactly(sim):
@@ -137,9 +153,10 @@ def test_local_and_global_error_agree_closely(sim, method):
     assert abs(sa.inclination - sb.inclination) < 0.1 * sa.inclination + 0.01
 
 
-def test_combined_inclination_beats_rts_on_real_data(broad_dir):
-    """BROAD trial 01 (slow rotation): the backward filter's independent future window makes
-    the fused inclination better than RTS's, in 9D and in 6D, and the heading stays RTS's."""
+def test_average_inclination_beats_both_on_real_data(broad_dir):
+    """BROAD trial 01 (slow rotation): RTS and the two-filter fusion each improve the
+    filter's inclination by a quarter, and their mean (the default, "average") is better
+    than either, in 9D and in 6D; the heading stays RTS's."""
     from esekf.readers import read_log
 
     log = read_log(broad_dir / "01_undisturbed_slow_rotation_A.mat")
@@ -148,10 +165,12 @@ def test_combined_inclination_beats_rts_on_real_data(broad_dir):
         config = FilterConfig(use_mag=use_mag)
         f = score(run_filter(log, config).q_wb, gt, mask, six_d=not use_mag)
         r = score(smooth(log, config, method="rts").q_wb, gt, mask, six_d=not use_mag)
-        c = score(smooth(log, config).q_wb, gt, mask, six_d=not use_mag)
-        assert c.inclination < 0.95 * r.inclination < f.inclination, (use_mag, f, r, c)
+        t = score(smooth(log, config, method="two-filter").q_wb, gt, mask, six_d=not use_mag)
+        a = score(smooth(log, config).q_wb, gt, mask, six_d=not use_mag)
+        assert max(r.inclination, t.inclination) < 0.8 * f.inclination, (use_mag, f, r, t)
+        assert a.inclination < 0.985 * min(r.inclination, t.inclination), (use_mag, r, t, a)
         if use_mag:
-            assert abs(c.heading - r.heading) < 0.02 * r.heading, (r, c)
+            assert abs(a.heading - r.heading) < 0.02 * r.heading, (r, a)
 
 
 @settings(max_examples=200, deadline=None)  # the first call loads the compiled function

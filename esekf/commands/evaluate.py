@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 
 from esekf.commands.common import (
     add_config_arguments,
@@ -20,6 +21,10 @@ Run the filter over each LOG and score it as the BROAD benchmark does: the RMSE 
 total, heading and inclination error (degrees) over the log's movement mask where the
 ground truth is valid (6D runs: after removing one constant heading offset per log), and
 the plain mean over the logs. Every LOG must have ground truth.
+
+--lag also measures how long the IMU lags the ground truth (its own filtering and the
+clock offset between the two recorders): the imu_delay that minimises the mean error over
+the logs, from -10 to +20 ms (the state does not depend on it, so no extra filter runs).
 """
 
 
@@ -27,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logs", nargs="+", metavar="LOG", help="logs with ground truth")
     add_read_arguments(p)
     add_config_arguments(p)
+    p.add_argument(
+        "--lag", action="store_true", help="also find the IMU's lag against the truth (the imu_delay to set)"
+    )
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -39,12 +47,17 @@ def run(args: argparse.Namespace) -> int:
 
     config = effective_config(args)
     rows = []
+    state_runs = []
     with Progress("evaluate", enabled=not args.quiet) as bar:
         for k, path in enumerate(args.logs):
             log = read_one(path, args)
             if log.truth is None:
                 raise LogError("the log has no ground truth to evaluate against", path=str(path))
             results = run_filter(log, config)
+            if args.lag:
+                # the state itself: every candidate delay's report follows from it
+                state = run_filter(log, config.with_overrides(imu_delay=0.0)) if config.imu_delay else results
+                state_runs.append((log, state))
             sc = evaluate_run(log, results)
             if sc is None:
                 raise LogError("no valid ground truth inside the log's score mask", path=str(path))
@@ -62,11 +75,17 @@ def run(args: argparse.Namespace) -> int:
     keys = ("total_deg", "heading_deg", "inclination_deg")
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys}
     mode = "6D" if not config.use_mag else "9D"
+    lag = None
+    if args.lag:
+        from esekf.imu_delay import estimate_imu_delay
+
+        lag = estimate_imu_delay(state_runs, six_d=not config.use_mag)
     if args.json:
         out = {
             "mode": mode,
             "logs": rows,
             "mean": {**mean, "logs": len(rows)},
+            **({"imu_delay": asdict(lag)} if lag else {}),
             "config": config.to_dict(),
             "config_toml": config.to_toml(config_header(args._argv, args.logs)),
         }
@@ -84,4 +103,10 @@ def run(args: argparse.Namespace) -> int:
         f"{'mean of ' + str(len(rows)):<{w}}  {'':>8}  {mean['total_deg']:>7.3f}  "
         f"{mean['heading_deg']:>7.3f}  {mean['inclination_deg']:>7.3f}"
     )
+    if lag:
+        print(
+            f"IMU lag behind the truth: {lag.seconds * 1e3:.1f} ms over {lag.logs} log(s) (mean {lag.what} "
+            f"{lag.error_deg:.3f} deg there, {lag.error_at_zero_deg:.3f} with none): "
+            f"set imu_delay = {lag.seconds:.4f}"
+        )
     return 0

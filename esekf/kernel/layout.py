@@ -42,12 +42,13 @@ P_REST_TIME = 31
 P_REST_TAU = 32
 P_ZRU_NOISE = 33
 P_ZRU_PERIOD = 34
-P_INIT_TILT = 35
-P_INIT_HEADING = 36
-P_INIT_BIAS = 37
-P_GYR_SAT = 38
-P_MAX_DT = 39
-N_PARAMS = 40
+P_IMU_DELAY = 35
+P_INIT_TILT = 36
+P_INIT_HEADING = 37
+P_INIT_BIAS = 38
+P_GYR_SAT = 39
+P_MAX_DT = 40
+N_PARAMS = 41
 
 # -- nominal state x: q (4, scalar first, in the configured convention), gyro bias (3) -------
 X_Q = 0

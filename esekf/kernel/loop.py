@@ -26,7 +26,7 @@ from esekf.kernel.layout import (
     X_B,
     X_Q,
 )
-from esekf.kernel.step import step, step_recording
+from esekf.kernel.step import reported_q, step, step_recording
 
 
 def new_state(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -55,7 +55,8 @@ def run_log(
     """Run the filter over a log (or one chunk of it) from state (x, P, aux), one output row
     per sample. dt: (N,) seconds into each sample (see :func:`time_steps`).
 
-    q_out: (N, 4) state quaternion (Hamilton q_wb; for JPL q_bw, the same four numbers),
+    q_out: (N, 4) the reported attitude (:func:`esekf.kernel.step.reported_q`: the state
+    quaternion, turned forward over imu_delay; Hamilton q_wb, for JPL q_bw the same numbers),
     b_out: (N, 3), var_out: (N, 6) diagonal of P, rec_out: (N, N_REC), flags_out: (N,),
     cov_out: (N, 6, 6) full covariance, or a (0, 6, 6) array to skip it. mag may be (0, 3)
     for a log without magnetometer.
@@ -70,8 +71,9 @@ def run_log(
             f = step(x, P, aux, rec, p, gyr_i, acc_i, (mag[i, 0], mag[i, 1], mag[i, 2]), mag_new[i], dt[i])
         else:
             f = step(x, P, aux, rec, p, gyr_i, acc_i, (0.0, 0.0, 0.0), False, dt[i])
+        q = reported_q(x, aux, p)
         for j in range(4):
-            q_out[i, j] = x[X_Q + j]
+            q_out[i, j] = q[j]
         for j in range(3):
             b_out[i, j] = x[X_B + j]
         for j in range(6):
@@ -90,7 +92,8 @@ def run_log_recording(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_ou
                       P_post, x_prior, P_prior, F):
     """The forward pass of the smoother: :func:`run_log` keeping per sample the posterior
     covariance P_post (N, 6, 6), the prior state and covariance x_prior (N, 7),
-    P_prior (N, 6, 6) and the transition F (N, 6, 6) into the sample."""
+    P_prior (N, 6, 6) and the transition F (N, 6, 6) into the sample. q_out is the state
+    itself, not carried forward over imu_delay: the smoother carries its own result."""
     n = dt.shape[0]
     have_mag = mag.shape[0] == n and p[P_USE_MAG] > 0.5
     for i in range(n):

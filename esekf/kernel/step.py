@@ -78,6 +78,7 @@ from esekf.kernel.layout import (
     P_GYR_NOISE,
     P_GYR_RATE_NOISE,
     P_GYR_SAT,
+    P_IMU_DELAY,
     P_INIT_BIAS,
     P_INIT_HEADING,
     P_INIT_TILT,
@@ -809,6 +810,25 @@ def _updates(x, P, Pb, aux, rec, p, gyr, acc, mag, has_mag, dt, flags):
     cov.store(P, Pb)
     normalize_state(x)
     return flags
+
+
+@kernel
+def reported_q(x, aux, p):
+    """The attitude the filter reports: the state quaternion turned forward over imu_delay
+    by the last good gyro sample less the bias: the predict's nominal kinematics (Sola 2017,
+    eq. (260)) over d, q (x) Exp((w - b) d) for Hamilton. The samples lag the motion by d,
+    so the state after sample k is the attitude at t_k - d; the rate of the last sample
+    carries it to t_k with only past samples used."""
+    q = _state_q(x)
+    d = p[P_IMU_DELAY]
+    if d == 0.0 or aux[A_INIT] < 0.5:
+        return q
+    dq = qexp(
+        (aux[A_GYR_LAST] - x[X_B]) * d,
+        (aux[A_GYR_LAST + 1] - x[X_B + 1]) * d,
+        (aux[A_GYR_LAST + 2] - x[X_B + 2]) * d,
+    )
+    return qnormalize(compose_body(q, dq, p[P_JPL] > 0.5))
 
 
 @kernel
