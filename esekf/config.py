@@ -44,25 +44,25 @@ class FilterConfig:
 
     # -- process noise ---------------------------------------------------------------------
     gyr_noise: float = 0.000671  # rad/s/sqrt(Hz), gyro white noise density
-    gyr_bias_rw: float = 5.68e-05  # rad/s^2/sqrt(Hz), gyro bias random walk density
+    gyr_bias_rw: float = 4.03e-05  # rad/s^2/sqrt(Hz), gyro bias random walk density
     # sqrt(s): extra white gyro noise density per rad/s of rate, for the errors that grow
     # with the rate (scale factor, axis misalignment, timing): fast turns lose certainty
     gyr_rate_noise: float = 0.000936
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration
-    acc_noise: float = 0.845  # m/s^2, std of the (low-passed) accelerometer, linear acceleration included
-    acc_lp_tau: float = 1.81  # s, low-pass of the accelerometer in a gyro-integrated frame; 0: raw samples
-    acc_lp_order: float = 1.0  # 1: one first-order stage; 2: two cascaded (critically damped)
+    acc_noise: float = 0.601  # m/s^2, std of the (low-passed) accelerometer, linear acceleration included
+    acc_lp_tau: float = 2.04  # s, low-pass of the accelerometer in a gyro-integrated frame; 0: raw samples
+    acc_lp_order: float = 2.0  # 1: one first-order stage; 2: two cascaded (critically damped)
     acc_rate: float = 0.0  # Hz, accelerometer updates per second (low-pass fed every sample); 0: every sample
-    acc_inflation: float = 0.0605  # extra std per m/s^2 that |a| departs from gravity
+    acc_inflation: float = 0.119  # extra std per m/s^2 that |a| departs from gravity
     acc_gate: float = 11.1  # NIS threshold (2 dof; 13.8 = 99.9 %, 30 = 1 - 3e-7); <= 0 disables it
     acc_gate_timeout: float = 2.0  # s of continuous rejection after which samples are taken anyway
     acc_saturation: float = 156.0  # m/s^2 (16 g): any axis at or beyond this is not used
     # scale of the Kalman gain's bias rows in the accelerometer update (1: the gain the model
     # gives; 0: the accelerometer never corrects the bias; below 2, or the bias overshoots).
     # The tuned default learns the bias faster than the model alone would.
-    acc_bias_gain: float = 1.28
+    acc_bias_gain: float = 1.38
 
     # -- magnetometer ----------------------------------------------------------------------
     mag_noise: float = 0.202  # rad, per-sample std of the field direction
