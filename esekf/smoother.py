@@ -30,15 +30,17 @@ trials with the shipped defaults (docs/benchmarks.md), mean RMSE in degrees.
 - Heading: the magnetometer's disturbance defences learn the field reference from the start
   of the log, the backward filter from the end. It has been seen holding a few degrees of
   heading error with a tenth of a degree of sigma (trial 01), which the fusion then trusts.
-  So RTS gives the heading (9D heading 1.41, two-filter 1.44).
-- Inclination: the two are about equally good (6D 0.44 RTS, 0.46 two-filter) and their
-  errors are far from equal sample by sample: RTS is better on the disturbed trials, the
-  fusion on the fast ones. Their mean is better than either, 6D 0.41.
+  So RTS gives the heading (9D heading 1.39, two-filter 1.46).
+- Inclination: the two-filter fusion is the better one (6D 0.41 against RTS's 0.46, and in
+  every group), but the two errors differ from trial to trial, and their mean is better
+  still on the whole, though only just: 6D 0.407 against 0.413. (With the configuration
+  before the second-order low-pass, the two were about equal, 0.44 and 0.46, and their
+  mean was 0.41.)
 - Hence ``method="average"`` (the default): the inclination of the geodesic midpoint of
   the RTS and the two-filter attitudes, with the RTS heading (the midpoint turned about
   the world vertical onto the RTS heading; that turn leaves the inclination unchanged).
-  9D total 1.50 against RTS 1.52 and two-filter 1.55. ``"combined"`` keeps the two-filter
-  inclination with the RTS heading instead.
+  9D total 1.479 against RTS 1.51 and two-filter 1.54. ``"combined"`` keeps the two-filter
+  inclination with the RTS heading instead, and is within 0.01 of ``"average"`` (1.480).
 - The reported attitude is carried over ``imu_delay`` once, after smoothing, by the rate of
   the interval the delay reaches into (the next sample's gyro).
 - A correction to what this module said before ``imu_delay`` existed: there the two-filter
