@@ -41,10 +41,20 @@ class ImuDelay:
     logs: int
 
 
-def carried(q_wb: np.ndarray, bias: np.ndarray, gyr_b: np.ndarray, delay_s: float) -> np.ndarray:
-    """Hamilton q_wb (N, 4) turned forward over delay_s by each sample's gyro less the bias,
-    as the filter reports with ``imu_delay = delay_s`` (non-finite gyro samples turn nothing)."""
-    w = np.where(np.isfinite(gyr_b), gyr_b - bias, 0.0)
+def carried(
+    q_wb: np.ndarray, bias: np.ndarray | float, gyr_b: np.ndarray, delay_s: float, *, offline: bool = False
+) -> np.ndarray:
+    """Hamilton q_wb (N, 4) turned forward over delay_s by the gyro less the bias. Causal
+    (the default): by each sample's own gyro, as the filter reports with ``imu_delay =
+    delay_s``. offline: by the rate of the interval the delay reaches into, the next
+    sample's gyro for a lag (the last sample keeps its own), as the smoother does.
+    Non-finite gyro samples turn nothing."""
+    if delay_s == 0.0:
+        return q_wb
+    w = np.array(gyr_b, dtype=np.float64)
+    if offline and delay_s > 0.0:
+        w[:-1] = gyr_b[1:]
+    w = np.where(np.isfinite(w), w - bias, 0.0)
     return quatlib.normalize(quatlib.product(q_wb, quatlib.Exp(w * delay_s)))
 
 

@@ -63,6 +63,7 @@ from numba import njit
 
 import quatlib
 from esekf.config import FilterConfig
+from esekf.imu_delay import carried
 from esekf.kernel import layout
 from esekf.log import ImuLog
 from esekf.results import Results, from_kernel
@@ -385,20 +386,6 @@ def _align_heading(q_f_last, q_b, P_b, global_error):
     return np.ascontiguousarray(q_b), P_b
 
 
-def _carried(q_wb, b, gyr, delay_s):
-    """The smoothed attitudes turned forward over delay_s (``imu_delay``), as the filter
-    reports its own (esekf.kernel.step.reported_q), but offline: by the rate of the interval
-    the delay reaches into, the next sample's gyro for a lag (the last sample keeps its own)
-    and this sample's for a lead. Non-finite gyro samples turn nothing."""
-    if delay_s == 0.0:
-        return q_wb
-    w = gyr.copy()
-    if delay_s > 0.0:
-        w[:-1] = gyr[1:]
-    w = np.where(np.isfinite(w), w - b, 0.0)
-    return quatlib.normalize(quatlib.product(q_wb, quatlib.Exp(w * delay_s)))
-
-
 def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "average") -> Results:
     """Smoothed attitude, bias and sigma per sample over a whole log (see the module
     docstring). method: ``"average"`` (default: the mean inclination of RTS and the
@@ -460,14 +447,13 @@ def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "av
         mid = quatlib.normalize(quatlib.product(q_r, quatlib.Exp(0.5 * e)))
         _with_heading_of(mid, q_r, q_s)  # the RTS heading, as for "combined"
         var[:, 0:3] = 0.5 * (var[:, 0:3] + np.einsum("nii->ni", P_r[:, 0:3, 0:3]))
-        b_s = b_r
-        var[:, 3:6] = np.einsum("nii->ni", P_r[:, 3:6, 3:6])
     elif method == "combined":
         _with_heading_of(q_s.copy(), q_r, q_s)
+    if method in ("average", "combined"):
         # the bias (and its sigma) from RTS: better than the fused one on simulated truth
         b_s = b_r
         var[:, 3:6] = np.einsum("nii->ni", P_r[:, 3:6, 3:6])
-    q_s = _carried(q_s, b_s, log.gyr_b, config.imu_delay)
+    q_s = carried(q_s, b_s, log.gyr_b, config.imu_delay, offline=True)
     return from_kernel(
         log.t_ns,
         q_s,

@@ -24,6 +24,7 @@ import broad_common as bc
 import peers
 
 from esekf.config import FilterConfig, load_config
+from esekf.imu_delay import carried
 from esekf.metrics import score
 from esekf.readers import read_log
 from esekf.run import run_filter
@@ -32,7 +33,7 @@ ALL = ["eskf", "vqf", "madgwick", "imufusion"]
 # every filter run_all knows (bench_broad runs ALL by default; contest.py runs them all)
 KNOWN = ["eskf", "eskf-smooth", "vqf", "vqf-offline", "vqf-basic", "madgwick", "imufusion"]
 # the same with the IMU's lag left alone (ESKF, imu_delay = 0) and with the ESKF's imu_delay
-# applied to vqf's output too (peers.carried): how much of a result is the lag's
+# applied to vqf's output too (esekf.imu_delay.carried): how much of a result is the lag's
 LAG_VARIANTS = ["eskf-nodelay", "eskf-smooth-nodelay", "vqf+delay", "vqf-offline+delay"]
 
 
@@ -61,8 +62,11 @@ def run_all(filters: list[str], config: FilterConfig, files: list[Path]) -> dict
                 kind = {"vqf": "VQF", "vqf-offline": "offlineVQF", "vqf-basic": "BasicVQF"}[base]
                 q9, q6 = peers.vqf(g, a, m, rate, kind=kind), peers.vqf(g, a, None, rate, kind=kind)
                 if f.endswith("+delay"):
+                    # turned as the ESKF turns its own (causal for VQF, offline for offlineVQF),
+                    # by the raw gyro: the peers' bias estimates are not all returned, and a
+                    # bias of 0.01 rad/s over a few ms turns by 1e-5 rad, far below their errors
                     off = kind == "offlineVQF"
-                    q9, q6 = (peers.carried(q, g, config.imu_delay, offline=off) for q in (q9, q6))
+                    q9, q6 = (carried(q, 0.0, g, config.imu_delay, offline=off) for q in (q9, q6))
             elif f == "madgwick":
                 q9, q6 = peers.madgwick(g, a, m, rate), peers.madgwick(g, a, None, rate)
             elif f == "imufusion":

@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
                  "vqf-offline", "vqf-offline+delay"]
         bc.print_table(
             f"The IMU's lag: the ESKF without its imu_delay ({config.imu_delay * 1e3:.2f} ms), and "
-            "vqf's output turned forward by it (peers.carried)",
+            "vqf's output turned forward by it (esekf.imu_delay.carried)",
             rows([f for f in pairs if f in res]),
             header,
         )

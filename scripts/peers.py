@@ -36,18 +36,6 @@ def vqf(gyr, acc, mag, rate, kind: str = "VQF") -> np.ndarray:
     return np.asarray(out["quat9D" if m is not None else "quat6D"], dtype=np.float64)
 
 
-def carried(q_wb: np.ndarray, gyr: np.ndarray, delay_s: float, offline: bool = False) -> np.ndarray:
-    """A peer's attitudes turned forward over the ESKF's ``imu_delay``, the way the ESKF turns
-    its own: by this sample's gyro (a causal filter) or, offline, by the next sample's (as
-    esekf.smoother does). The raw gyro: the peers' bias estimates are not all returned, and
-    a bias of 0.01 rad/s over a few milliseconds turns by 1e-5 rad, far below their errors."""
-    w = np.array(gyr, dtype=np.float64)
-    if offline and delay_s > 0.0:
-        w[:-1] = gyr[1:]
-    w = np.where(np.isfinite(w), w, 0.0)
-    return quatlib.normalize(quatlib.product(q_wb, quatlib.Exp(w * delay_s)))
-
-
 def imufusion(gyr, acc, mag, rate) -> np.ndarray:
     """x-io Fusion: Bias + Ahrs with the settings of its README (gain 0.5, 2000 deg/s range,
     10 deg acceleration and magnetic rejection, 5 s rejection timeout), ENU convention.
