@@ -12,7 +12,11 @@ the given noise densities would report:
   offsets, e.g. a piece of steel nearby); with mag_delay_s, R_wb is the attitude that long
   before the row (a magnetometer that lags the gyro);
 - with imu_delay_s, the truth returned for each row is the attitude that long after the one
-  the row's samples describe (an IMU that lags its reference).
+  the row's samples describe (an IMU that lags its reference);
+- an uncalibrated sensor: gyro scale factor errors, magnetometer soft and hard iron and any
+  unit (gauss, tesla, normalised ...); a faulty recorder: jittered stamps, messages written
+  twice, dropped stretches (the log is then built as ``--repair`` would: repeats dropped and
+  said in ``log.repairs``, gaps kept). ``esekf.sim_sensors`` names a few such sensors.
 
 ``simulate(SimConfig(...))`` returns a :class:`Simulation`: an :class:`esekf.log.ImuLog`
 (with ground truth and a movement mask) plus the true bias, rate, linear acceleration and
@@ -26,9 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 import quatlib
-from esekf.log import GroundTruth, ImuLog
+from esekf.log import GroundTruth, ImuLog, LogPolicy, make_log
 
-__all__ = ["SimConfig", "Simulation", "simulate"]
+__all__ = ["MAG_UNITS", "SimConfig", "Simulation", "simulate"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,34 @@ class SimConfig:
     # the whole IMU lags the reference: the truth of each row is the attitude this long after
     # the one the row's samples were made from (a sensor's filtering, a clock offset)
     imu_delay_s: float = 0.0
+    # -- what an uncalibrated sensor and a real recorder add ----------------------------------
+    # gyro scale factor error per axis (relative): w_m = (1 + s) w + b + n
+    gyr_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # the magnetometer reports unit_scale * (S m + h): m the true field in the body frame (uT),
+    # S = I + the symmetric soft-iron part (xx, yy, zz, xy, xz, yz; dimensionless), h the
+    # hard-iron offset (uT, body frame), in mag_unit (see MAG_UNITS; "au": normalised so that
+    # the undisturbed Earth field has norm 1)
+    mag_hard_iron_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_soft_iron: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    mag_unit: str = "uT"
+    # recorder timing faults: white noise on each header stamp (the samples stay regular),
+    # messages recorded twice (same stamp, same data) and stretches of dropped samples
+    stamp_jitter_s: float = 0.0
+    stamp_repeats: int = 0
+    dropped: int = 0
+    dropped_s: float = 0.3
+
+    def __post_init__(self) -> None:
+        if self.mag_unit not in MAG_UNITS:
+            raise ValueError(f"mag_unit: expected one of {', '.join(MAG_UNITS)}, got {self.mag_unit!r}")
+
+    @property
+    def recorder_faults(self) -> bool:
+        return self.stamp_jitter_s > 0 or self.stamp_repeats > 0 or self.dropped > 0
+
+
+# microtesla -> the unit; "au" depends on the field's norm and is set in simulate()
+MAG_UNITS: dict[str, float] = {"uT": 1.0, "nT": 1e3, "mG": 10.0, "G": 0.01, "T": 1e-6, "au": 0.0}
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,7 +203,8 @@ def simulate(cfg: SimConfig | None = None) -> Simulation:
     b[0] = rng.normal(0.0, cfg.gyr_bias0_sigma, 3)
     steps = rng.normal(0.0, cfg.gyr_bias_rw * np.sqrt(dt), (n - 1, 3))
     b[1:] = b[0] + np.cumsum(steps, axis=0)
-    gyr = rate_b + b + rng.normal(0.0, cfg.gyr_noise / np.sqrt(dt), (n, 3))
+    scale = 1.0 + np.asarray(cfg.gyr_scale_error, dtype=np.float64)
+    gyr = rate_b * scale + b + rng.normal(0.0, cfg.gyr_noise / np.sqrt(dt), (n, 3))
 
     # -- accelerometer ----------------------------------------------------------------------
     lin = np.zeros((n, 3))
@@ -198,18 +231,53 @@ def simulate(cfg: SimConfig | None = None) -> Simulation:
         disturbed |= sel
     R_mag = R if cfg.mag_delay_s <= 0.0 else quatlib.to_matrix(_shifted(q, -cfg.mag_delay_s / dt))
     mag = np.einsum("nji,nj->ni", R_mag, m_w + d_w) + rng.normal(0.0, cfg.mag_noise, (n, 3))
+    mag = _uncalibrated(mag, cfg)
     if cfg.imu_delay_s != 0.0:
         q = _shifted(q, cfg.imu_delay_s / dt)
 
-    log = ImuLog(
-        t_ns=t_ns,
-        gyr_b=gyr,
-        acc_b=acc,
-        mag_b=mag,
-        truth=GroundTruth(t_ns, q),
-        score_mask=moving,
-        name=f"sim-seed{cfg.seed}",
-        source="esekf.simulate",
-        provenance={"generator": "esekf.simulate", "config": repr(cfg)},
-    )
+    meta = {
+        "truth": GroundTruth(t_ns, q),
+        "name": f"sim-seed{cfg.seed}",
+        "source": "esekf.simulate",
+        "provenance": {"generator": "esekf.simulate", "config": repr(cfg)},
+    }
+    # a magnetometer in other units than uT is what the units check refuses by design
+    policy = LogPolicy(check_units=cfg.mag_unit == "uT")
+    if cfg.recorder_faults:
+        rows, t_rec = _recorded(rng, t_ns, cfg)
+        log = make_log(t_rec, gyr[rows], acc[rows], mag[rows], score_mask=moving[rows], repair=True,
+                       policy=policy, **meta)
+    else:
+        log = ImuLog(t_ns=t_ns, gyr_b=gyr, acc_b=acc, mag_b=mag, score_mask=moving, policy=policy, **meta)
     return Simulation(log, cfg, q, b, rate_b, lin, disturbed, moving)
+
+
+def _uncalibrated(mag_ut: np.ndarray, cfg: SimConfig) -> np.ndarray:
+    """The field as an uncalibrated magnetometer reports it: soft iron, hard iron, unit."""
+    xx, yy, zz, xy, xz, yz = cfg.mag_soft_iron
+    S = np.eye(3) + np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    out = mag_ut @ S.T + np.asarray(cfg.mag_hard_iron_ut, dtype=np.float64)
+    scale = 1.0 / cfg.mag_norm if cfg.mag_unit == "au" else MAG_UNITS[cfg.mag_unit]
+    return out * scale
+
+
+def _recorded(rng: np.random.Generator, t_ns: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Which true samples a faulty recorder writes (repeats included) and their stamps (ns)."""
+    n = t_ns.shape[0]
+    keep = np.ones(n, bool)
+    span = max(1, round(cfg.dropped_s * cfg.rate_hz))
+    for _ in range(cfg.dropped):
+        s = int(rng.integers(1, max(2, n - span - 1)))
+        keep[s : s + span] = False
+    rows = np.flatnonzero(keep)
+    if cfg.stamp_repeats > 0:
+        twice = rng.choice(rows.size, size=min(cfg.stamp_repeats, rows.size), replace=False)
+        rows = np.sort(np.concatenate([rows, rows[twice]]))
+    jitter = rng.normal(0.0, cfg.stamp_jitter_s * 1e9, rows.size) if cfg.stamp_jitter_s > 0 else 0.0
+    t_rec = np.round(t_ns[rows] + jitter).astype(np.int64)
+    # a repeated message carries the same stamp as the first copy
+    same = np.zeros(rows.size, bool)
+    same[1:] = rows[1:] == rows[:-1]
+    for k in np.flatnonzero(same):
+        t_rec[k] = t_rec[k - 1]
+    return rows, t_rec

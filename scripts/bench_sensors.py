@@ -1,0 +1,121 @@
+#!/usr/bin/env python3
+"""The filter's defaults on sensors unlike BROAD's, against vqf, in one run.
+
+Each simulated sensor of esekf.sim_sensors (rates 50-1000 Hz, tactical to phone noise,
+uncalibrated magnetometers in five units, recorder timing faults), several seeds each, and
+optionally the BROAD development trials. Every filter gets the same samples: the log as
+``--repair`` reads it (repeated stamps dropped, gaps kept). esekf runs with a configuration
+(default: FilterConfig(), or --config FILE), vqf's ``VQF`` with its defaults at the nominal
+rate (it needs a fixed sample time). Scores are BROAD's metric (esekf.metrics): 9D total
+error with the absolute heading, 6D inclination; ratios below 1 mean esekf is better.
+
+The "units" column says whether esekf's units check would refuse the log as it stands
+(``--no-unit-check`` then runs it; the figures are from that run).
+
+    python scripts/bench_sensors.py [--seeds 3] [--duration 120] [--broad-trials 19]
+                                    [--sensors a,b] [--config FILE.toml] [--json OUT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import peers
+
+from esekf.config import FilterConfig, load_config
+from esekf.errors import LogError
+from esekf.log import ImuLog
+from esekf.metrics import score
+from esekf.run import run_filter
+from esekf.sim_sensors import SENSORS, simulate_sensor
+from esekf.validate import check_units
+
+
+def units_verdict(log: ImuLog) -> str:
+    try:
+        check_units(log.gyr_b, log.acc_b, log.mag_b, log.mag_new, log.t_ns)
+    except LogError as e:
+        return f"refused ({e.args[0].split(':')[0]})"
+    return "ok"
+
+
+def one_log(log: ImuLog, config: FilterConfig) -> dict[str, float]:
+    """9D total and 6D inclination of esekf and vqf on one log; inf where a filter failed."""
+    gt = log.truth_at_samples()
+    mask = log.score_mask
+    out: dict[str, float] = {}
+    r9 = run_filter(log, config)
+    r6 = run_filter(log, config.with_overrides(use_mag=False))
+    for key, q in (("esekf_9d", r9.q_wb), ("esekf_6d", r6.q_wb)):
+        if not np.all(np.isfinite(q)):
+            out[key] = float("inf")
+    out.setdefault("esekf_9d", score(r9.q_wb, gt, mask).total)
+    out.setdefault("esekf_6d", score(r6.q_wb, gt, mask, six_d=True).inclination)
+    rate = log.rate_hz
+    mag = log.mag_b
+    out["vqf_9d"] = score(peers.vqf(log.gyr_b, log.acc_b, mag, rate), gt, mask).total
+    out["vqf_6d"] = score(peers.vqf(log.gyr_b, log.acc_b, None, rate), gt, mask, six_d=True).inclination
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=120.0, help="seconds per simulated log")
+    ap.add_argument("--sensors", default=",".join(SENSORS), help="comma-separated names")
+    ap.add_argument("--broad-trials", type=int, default=19, help="BROAD trials to add (0: none)")
+    ap.add_argument("--config", type=Path, help="esekf configuration (default: FilterConfig())")
+    ap.add_argument("--json", type=Path, help="write the per-log figures here")
+    args = ap.parse_args(argv)
+    config = load_config(args.config) if args.config else FilterConfig()
+    rows: dict[str, dict] = {}
+    for name in [s for s in args.sensors.split(",") if s]:
+        per = []
+        units = "ok"
+        for seed in range(args.seeds):
+            log = simulate_sensor(name, args.duration, seed).log
+            units = units_verdict(log)
+            per.append(one_log(log, config))
+        rows[name] = {"units": units, "logs": per}
+        print(f"{name}: done", file=sys.stderr, flush=True)
+    if args.broad_trials > 0:
+        import broad_common as bc
+
+        from esekf.readers import read_log
+
+        try:
+            files = bc.trial_files()[: args.broad_trials]
+        except SystemExit as e:
+            print(f"BROAD skipped: {e}", file=sys.stderr)
+            files = []
+        if files:
+            rows[f"BROAD ({len(files)} trials)"] = {
+                "units": "ok", "logs": [one_log(read_log(f), config) for f in files]
+            }
+
+    def mean(logs: list[dict], k: str) -> float:
+        return float(np.mean([d[k] for d in logs]))
+
+    print("| sensor | logs | units check | esekf 9D | vqf 9D | ratio "
+          "| esekf 6D incl. | vqf 6D incl. | ratio |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, r in rows.items():
+        L = r["logs"]
+        e9, v9, e6, v6 = (mean(L, k) for k in ("esekf_9d", "vqf_9d", "esekf_6d", "vqf_6d"))
+        print(f"| {name} | {len(L)} | {r['units']} | {e9:.2f} | {v9:.2f} | {e9 / v9:.2f}x "
+              f"| {e6:.2f} | {v6:.2f} | {e6 / v6:.2f}x |")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
