@@ -10,7 +10,8 @@ defaults against vqf on each; the tests use short slices.
 
 Unit conversions behind the figures: 1 deg/h = 4.85e-6 rad/s; a gyro noise density of
 0.01 deg/s/sqrt(Hz) = 1.75e-4 rad/s/sqrt(Hz); an accelerometer density of 100 ug/sqrt(Hz) at
-rate f is a per-sample std of 9.81e-4 * sqrt(f / 2) m/s^2 (noise bandwidth f/2).
+rate f is a per-sample std of 9.81e-4 * sqrt(f) m/s^2 (the discretisation the simulator and
+the filter use for the gyro: sigma_d = sigma_c / sqrt(dt), Sola 2017 sec. 5.4.2).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ __all__ = ["SENSORS", "sensor_config", "simulate_sensor"]
 
 def _acc_std(ug_per_rthz: float, rate_hz: float) -> float:
     """Per-sample std (m/s^2) of an accelerometer of this density (ug/sqrt(Hz))."""
-    return ug_per_rthz * 1e-6 * 9.81 * float(np.sqrt(rate_hz / 2.0))
+    return ug_per_rthz * 1e-6 * 9.81 * float(np.sqrt(rate_hz))
 
 
 SENSORS: dict[str, SimConfig] = {

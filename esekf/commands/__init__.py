@@ -21,7 +21,9 @@ from types import ModuleType
 __all__ = ["COMMANDS", "load"]
 
 # Order is the order of `esekf --help`.
-COMMANDS: tuple[str, ...] = ("replay", "info", "evaluate", "convert", "tune", "allan", "config")
+COMMANDS: tuple[str, ...] = (
+    "replay", "info", "evaluate", "convert", "calibrate", "tune", "allan", "config"
+)
 
 
 def load(name: str) -> ModuleType:

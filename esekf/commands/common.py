@@ -26,6 +26,7 @@ __all__ = [
     "positive_int",
     "read_one",
     "read_options",
+    "sensor_calibration",
     "warn",
 ]
 
@@ -114,13 +115,28 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
 
 
 def read_one(path: str | Path, args: argparse.Namespace) -> ImuLog:
-    """Read a log with the command's options; repairs made on request go to stderr."""
+    """Read a log with the command's options; repairs made on request go to stderr. A
+    ``[sensor]`` table in ``--config`` (a sensor profile) is removed from the samples."""
     from esekf.readers import read_log
 
     log = read_log(path, read_options(args))
     for r in log.repairs:
         warn(f"{path}: repaired: {r}")
-    return log
+    sensor = sensor_calibration(args)
+    return log if sensor is None else sensor.apply(log)
+
+
+def sensor_calibration(args: argparse.Namespace):
+    """The ``[sensor]`` table of ``--config``, or None."""
+    path = getattr(args, "config", None)
+    if not path:
+        return None
+    from esekf.sensor import load_sensor
+
+    try:
+        return load_sensor(path)
+    except ValueError as e:
+        raise BadInput(f"bad configuration: {e}") from None
 
 
 # -- configuration ---------------------------------------------------------------------------
@@ -129,7 +145,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--config",
         metavar="FILE.toml",
-        help="filter parameters, a [filter] table (start from `esekf config --default`)",
+        help="filter parameters, a [filter] table (start from `esekf config --default`), and a "
+        "[sensor] table of a sensor profile (`esekf calibrate`)",
     )
     g.add_argument("--convention", choices=("hamilton", "jpl"), help="quaternion convention of the filter")
     g.add_argument(
