@@ -54,8 +54,12 @@ class MagFit:
 
 @dataclass(frozen=True)
 class Calibration:
+    # What a profile removes from the samples. It leaves the gyro bias to the filter: a MEMS
+    # gyro's turn-on bias changes from one power-up to the next, and subtracting another
+    # run's bias leaves the filter a larger one to learn than none at all.
     sensor: SensorCalibration
     filter: dict[str, float]  # FilterConfig fields measured from the logs
+    gyr_bias_at_rest: tuple[float, float, float]  # rad/s, in these logs (nan: no rest)
     report: tuple[str, ...]  # one line per finding, for people
     mag: MagFit | None = None
     rest_s: float = 0.0
@@ -293,7 +297,7 @@ def calibrate(logs: list[ImuLog]) -> Calibration:
     rests = [find_rest(log) for log in logs]
     rest_s = sum((e - s) / log.rate_hz for log, rr in zip(logs, rests, strict=True) for s, e in rr)
     noise = _rest_noise(logs, rests)
-    bias = np.zeros(3)
+    bias = np.full(3, np.nan)
     if noise is None:
         notes.append("no rest found (2 s or more with the sensor still): gyro bias and noise not measured")
     else:
@@ -349,8 +353,7 @@ def calibrate(logs: list[ImuLog]) -> Calibration:
             if mag_fit.note:
                 notes.append(f"magnetometer: {mag_fit.note}")
 
-    sensor = SensorCalibration(gyr_bias=tuple(bias), mag_hard_iron=tuple(hard),
-                               mag_soft_iron=tuple(map(tuple, soft)))
+    sensor = SensorCalibration(mag_hard_iron=tuple(hard), mag_soft_iron=tuple(map(tuple, soft)))
 
     # -- the magnetometer's lag, on the calibrated field -----------------------------------------
     if with_mag:
@@ -372,4 +375,5 @@ def calibrate(logs: list[ImuLog]) -> Calibration:
             s = sum(w for _, w in est)
             filt["mag_delay"] = float(sum(v * w for v, w in est) / s)
             report.append(f"magnetometer lag: {1e3 * filt['mag_delay']:.1f} ms")
-    return Calibration(sensor, filt, tuple(report), mag_fit, rest_s, tuple(notes))
+    return Calibration(sensor, filt, tuple(float(b) for b in bias), tuple(report), mag_fit, rest_s,
+                       tuple(notes))

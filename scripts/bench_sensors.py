@@ -13,7 +13,7 @@ The "units" column says whether esekf's units check would refuse the log as it s
 (``--no-unit-check`` then runs it; the figures are from that run).
 
     python scripts/bench_sensors.py [--seeds 3] [--duration 120] [--broad-trials 19]
-                                    [--sensors a,b] [--config FILE.toml] [--json OUT]
+                                    [--sensors a,b] [--config FILE.toml] [--calibrate] [--json OUT]
 """
 
 from __future__ import annotations
@@ -30,11 +30,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import peers
 
+from esekf.calibrate import calibrate
 from esekf.config import FilterConfig, load_config
 from esekf.errors import LogError
 from esekf.log import ImuLog
 from esekf.metrics import score
 from esekf.run import run_filter
+from esekf.sensor import SensorCalibration
 from esekf.sim_sensors import SENSORS, simulate_sensor
 from esekf.validate import check_units
 
@@ -47,8 +49,11 @@ def units_verdict(log: ImuLog) -> str:
     return "ok"
 
 
-def one_log(log: ImuLog, config: FilterConfig) -> dict[str, float]:
-    """9D total and 6D inclination of esekf and vqf on one log; inf where a filter failed."""
+def one_log(log: ImuLog, config: FilterConfig, sensor: SensorCalibration | None = None) -> dict[str, float]:
+    """9D total and 6D inclination of esekf and vqf on one log; inf where a filter failed.
+    With a sensor calibration, both filters get the calibrated samples."""
+    if sensor is not None:
+        log = sensor.apply(log)
     gt = log.truth_at_samples()
     mask = log.score_mask
     out: dict[str, float] = {}
@@ -74,6 +79,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--broad-trials", type=int, default=19, help="BROAD trials to add (0: none)")
     ap.add_argument("--config", type=Path, help="esekf configuration (default: FilterConfig())")
     ap.add_argument("--json", type=Path, help="write the per-log figures here")
+    ap.add_argument(
+        "--calibrate", action="store_true",
+        help="also run each sensor as `esekf calibrate` on another log of it, then --config, would "
+        "(both filters get the calibrated samples; esekf also the [filter] figures)",
+    )
     args = ap.parse_args(argv)
     config = load_config(args.config) if args.config else FilterConfig()
     rows: dict[str, dict] = {}
@@ -85,6 +95,12 @@ def main(argv: list[str] | None = None) -> int:
             units = units_verdict(log)
             per.append(one_log(log, config))
         rows[name] = {"units": units, "logs": per}
+        if args.calibrate:
+            cal = calibrate([simulate_sensor(name, args.duration, 1000).log])
+            cfg = config.with_overrides(**cal.filter)
+            per = [one_log(simulate_sensor(name, args.duration, seed).log, cfg, cal.sensor)
+                   for seed in range(args.seeds)]
+            rows[f"{name}, calibrated"] = {"units": units, "logs": per}
         print(f"{name}: done", file=sys.stderr, flush=True)
     if args.broad_trials > 0:
         import broad_common as bc

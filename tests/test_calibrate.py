@@ -104,7 +104,8 @@ def test_bias_and_noise_at_rest_match_the_simulated_sensor():
     true_bias = sim.bias[at_rest].mean(axis=0)
     per_sample = CONSUMER.gyr_noise * np.sqrt(CONSUMER.rate_hz)
     # the mean of n white samples: 5 standard errors
-    np.testing.assert_allclose(cal.sensor.gyr_bias, true_bias, atol=5 * per_sample / np.sqrt(n))
+    np.testing.assert_allclose(cal.gyr_bias_at_rest, true_bias, atol=5 * per_sample / np.sqrt(n))
+    assert cal.sensor.gyr_bias == (0.0, 0.0, 0.0)  # left to the filter
     assert cal.filter["gyr_noise"] == pytest.approx(CONSUMER.gyr_noise, rel=0.1)
 
 

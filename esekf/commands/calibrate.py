@@ -14,8 +14,9 @@ sensor profile that `esekf replay --config PROFILE.toml` (and every other comman
 
   [filter]  gyr_noise and zru_noise from the rests (and gyr_bias_rw when a rest lasts a
             minute or more: Allan deviation), mag_delay when the magnetometer's lag shows
-  [sensor]  the gyro bias at rest (subtracted from the gyro), the magnetometer's hard and
-            soft iron (an ellipsoid fit; removed from the field before the filter)
+  [sensor]  the magnetometer's hard and soft iron (an ellipsoid fit; removed from the field
+            before the filter), and the gyro bias at rest (written commented out: a turn-on
+            bias rarely repeats between power-ups; uncomment it where it does)
 
 It also prints the sample rate and the timing quality. The magnetometer fit needs the
 sensor turned through many orientations; with too few it fits the hard iron only, or
@@ -49,7 +50,14 @@ def run(args: argparse.Namespace) -> int:
     header += cal.report
     text = "\n".join(f"# {h}" for h in header) + "\n\n[filter]\n"
     text += "".join(f"{k} = {float(v)!r}\n" for k, v in cal.filter.items())
-    text += "\n" + cal.sensor.to_toml()
+    lines = cal.sensor.to_toml().splitlines()
+    if all(b == b for b in cal.gyr_bias_at_rest):  # measured (not nan)
+        bias = ", ".join(f"{b!r}" for b in cal.gyr_bias_at_rest)
+        lines[1] = (f"# gyr_bias = [{bias}]  # rad/s at rest in these logs; uncomment it if the "
+                    "bias repeats between power-ups")
+    else:
+        lines.pop(1)
+    text += "\n" + "\n".join(lines) + "\n"
     if args.out:
         Path(args.out).write_text(text)
         print(f"wrote {args.out}; use it with --config {args.out}")

@@ -172,7 +172,9 @@ def _acc_usable(acc, p):
 def _mag_usable(mag):
     if not _finite3(mag):
         return False
-    return mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2] > 1e-6
+    # a zero field has no direction; any unit works (the Earth's field in tesla squares to
+    # about 2.5e-9), so the floor is far below every unit's field
+    return mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2] > 1e-24
 
 
 @kernel
