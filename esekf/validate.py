@@ -17,6 +17,7 @@ from esekf.errors import LogError
 __all__ = [
     "LogPolicy",
     "check_finite",
+    "check_tesla",
     "check_timing",
     "check_units",
     "find_bad_samples",
@@ -192,3 +193,34 @@ def check_units(gyr, acc, mag, mag_new, t_ns, **where) -> None:
                     f"magnetometer magnitude is about {mag_norm:.3g}: looks like {unit}, "
                     "expected microtesla (Earth's field is 25-65 uT)", **where,
                 )
+
+
+def check_tesla(field_t: np.ndarray, **where) -> None:
+    """Refuse a ``sensor_msgs/MagneticField`` topic whose values are not in tesla.
+
+    Every reader of ROS messages calls it on the field as stored, before converting to
+    microtesla, so that a bag folder and a bare MCAP of the same data get the same
+    diagnosis. Accepted is what :func:`check_units` then accepts in microtesla (3-1000 uT).
+    """
+    norms = np.linalg.norm(field_t, axis=1)
+    norms = norms[np.isfinite(norms)]
+    if norms.size == 0:
+        return
+    med = float(np.median(norms))
+    if 3e-6 <= med <= 1e-3:
+        return
+    guess = ""
+    if 3.0 <= med <= 3e3:
+        guess = ": looks like microtesla"
+    elif 0.05 <= med < 3.0:
+        guess = ": looks like gauss"
+    elif med > 3e3:
+        guess = ": looks like nanotesla or milligauss"
+    elif med < 3e-6:
+        guess = ": too weak for Earth's field in tesla"
+    raise LogError(
+        f"magnetic field magnitude is about {med:.3g}{guess}, but sensor_msgs/MagneticField is in "
+        "tesla (Earth's field is 25-65e-6 T)",
+        hint="--no-unit-check skips this check",
+        **where,
+    )

@@ -386,3 +386,31 @@ def test_align_mag_against_a_loop() -> None:
 def test_align_mag_refuses_unsorted() -> None:
     with pytest.raises(LogError, match="sample 2: magnetometer timestamps go backwards"):
         align_mag(np.arange(10), np.array([1, 3, 2]), np.zeros((3, 3)))
+
+
+# -- the same data as a bag folder and as its bare .mcap ---------------------------------------
+
+@pytest.mark.parametrize("scale,diagnosis", [(1e4, "looks like gauss"), (1e6, "looks like microtesla")])
+def test_unit_check_of_the_magnetometer_is_the_same_for_folder_and_bare_mcap(
+    tmp_path: Path, scale: float, diagnosis: str
+) -> None:
+    from esekf.log import LogPolicy
+
+    d = _data(300)
+    d["mag_t"] = d["mag_t"] * scale  # gauss (or microtesla) stored in a field that is in tesla
+    folder = _write_bag(tmp_path / "run", 2, d, mcap=True)
+    (bare,) = folder.glob("*.mcap")
+    problems = set()
+    for path in (folder, bare):
+        with pytest.raises(LogError, match=diagnosis) as e:
+            read_log(path)
+        assert e.value.topic == "/imu/mag"
+        problems.add(e.value.problem)
+    assert len(problems) == 1
+    # --no-unit-check: both read, the same values (tesla * 1e6, whatever the tesla were).
+    lenient = ReadOptions(policy=LogPolicy(check_units=False))
+    a, b = read_log(folder, lenient), read_log(bare, lenient)
+    assert np.array_equal(a.t_ns, b.t_ns)
+    assert np.array_equal(a.mag_new, b.mag_new)
+    np.testing.assert_allclose(a.mag_b, b.mag_b, rtol=1e-15)
+    np.testing.assert_allclose(a.mag_b, _expected_mag(d)[0], rtol=1e-15)

@@ -29,7 +29,7 @@ from esekf.errors import LogError, Repair
 from esekf.log import GroundTruth, ImuLog, make_log
 from esekf.readers import ReadOptions
 from esekf.readers.align import align_mag
-from esekf.validate import find_bad_stamps
+from esekf.validate import check_tesla, find_bad_stamps
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -139,6 +139,8 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
     mag_b = mag_new = None
     if mag is not None:
         t_mag = stamps(mag)
+        if options.policy.check_units:
+            check_tesla(decoded[mag.name][1][:, 0:3], path=src, topic=mag.name)
         m_ut = decoded[mag.name][1][:, 0:3] * 1e6  # tesla -> microtesla
         t_mag, m_ut = _clean_mag(t_mag, m_ut, options.repair, repairs, src, mag.name)
         if t_mag[-1] < t_imu.min() or t_mag[0] > t_imu.max():

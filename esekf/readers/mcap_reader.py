@@ -30,7 +30,7 @@ from esekf.readers.cdr_imu import FixedLayout, decode_fixed, flatten_ros1, flatt
 from esekf.readers.mcap_decode import FallbackDecoder
 from esekf.readers.mcap_records import McapFile
 from esekf.readers.mcap_topics import TopicInfo, choose_topics, list_topics
-from esekf.validate import find_bad_stamps
+from esekf.validate import check_tesla, find_bad_stamps
 
 __all__ = ["TopicData", "read_mcap", "read_topic"]
 
@@ -374,29 +374,6 @@ def _drop_bad(
     return t, values
 
 
-def _check_tesla(mag_t: np.ndarray, topic: str, path: str) -> None:
-    norms = np.linalg.norm(mag_t, axis=1)
-    norms = norms[np.isfinite(norms)]
-    if norms.size == 0:
-        return
-    med = float(np.median(norms))
-    if 1e-7 <= med <= 1e-2:
-        return
-    guess = ""
-    if 3.0 <= med <= 3e3:
-        guess = ": looks like microtesla"
-    elif 0.05 <= med < 3.0:
-        guess = ": looks like gauss"
-    elif med > 3e3:
-        guess = ": looks like nanotesla or milligauss"
-    raise LogError(
-        f"magnetic field magnitude is about {med:.3g}{guess}, but sensor_msgs/MagneticField is in "
-        "tesla (Earth's field is 25-65e-6 T)",
-        path=path,
-        topic=topic,
-    )
-
-
 def _latest(t_side: np.ndarray, t_imu: np.ndarray) -> np.ndarray:
     """Index of the latest side sample at or before each IMU time (-1: none yet)."""
     return np.searchsorted(t_side, t_imu, side="right") - 1
@@ -448,7 +425,8 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
     mag_b = mag_new = None
     if mag is not None and len(mag):
         raw = mag.columns["mag"]
-        _check_tesla(raw, mag.topic, src)
+        if options.policy.check_units:
+            check_tesla(raw, path=src, topic=mag.topic)
         tm, vm = _drop_bad(
             _times(mag, options, notes, src), raw, "magnetometer", mag.topic, src, options.repair, repairs
         )
