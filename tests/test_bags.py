@@ -414,3 +414,35 @@ def test_unit_check_of_the_magnetometer_is_the_same_for_folder_and_bare_mcap(
     assert np.array_equal(a.mag_new, b.mag_new)
     np.testing.assert_allclose(a.mag_b, b.mag_b, rtol=1e-15)
     np.testing.assert_allclose(a.mag_b, _expected_mag(d)[0], rtol=1e-15)
+
+
+def test_imu_definition_without_covariances(tmp_path: Path) -> None:
+    # A converter that strips the covariances writes a shorter sensor_msgs/msg/Imu definition
+    # into the bag and messages serialized to it (here by rosbags' own serializer).
+    from rosbags.typesys import get_types_from_msg
+
+    imu = "sensor_msgs/msg/Imu"
+    text = ("std_msgs/Header header\ngeometry_msgs/Quaternion orientation\n"
+            "geometry_msgs/Vector3 angular_velocity\ngeometry_msgs/Vector3 linear_acceleration\n")
+    ts = get_typestore(Stores.EMPTY)
+    ts.register({k: v for k, v in STORES[2].fielddefs.items() if k != imu})
+    ts.register(get_types_from_msg(text, imu))
+    T = ts.types
+    d = _data(200)
+    with Writer2(tmp_path / "nc", version=9) as w:
+        c = w.add_connection("/imu", imu, typestore=ts)
+        assert "covariance" not in c.msgdef.data
+        for i in range(d["t"].size):
+            tn = int(d["t"][i])
+            g, a = d["gyr"][i], d["acc"][i]
+            stamp = T["builtin_interfaces/msg/Time"](sec=tn // 10**9, nanosec=tn % 10**9)
+            msg = T[imu](
+                header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="imu"),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                angular_velocity=T["geometry_msgs/msg/Vector3"](x=g[0], y=g[1], z=g[2]),
+                linear_acceleration=T["geometry_msgs/msg/Vector3"](x=a[0], y=a[1], z=a[2]),
+            )
+            w.write(c, tn, bytes(ts.serialize_cdr(msg, imu)))
+    log = read_log(tmp_path / "nc")
+    assert np.array_equal(log.t_ns, d["t"])
+    assert np.array_equal(log.gyr_b, d["gyr"]) and np.array_equal(log.acc_b, d["acc"])

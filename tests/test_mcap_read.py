@@ -500,3 +500,25 @@ def _fields_of(layout, data: bytes) -> dict:
 
     res = decode_fixed(data, [0], [len(data)], layout, [p for p, c in layout.fields if c != "str"])
     return {p: v[0] for p, v in res.values.items()}
+
+
+def test_imu_schema_without_covariances_is_read(tmp_path):
+    # Some converters strip the covariance arrays from sensor_msgs/msg/Imu; the messages are
+    # then encoded to that shorter schema (here by mcap_ros2's own encoder).
+    text = "\n".join(line for line in schema_text(IMU).splitlines() if "_covariance" not in line)
+    assert "orientation_covariance" not in text and "angular_velocity" in text
+    t, gyr, acc = _motion()
+    path = tmp_path / "nocov.mcap"
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef(IMU, text)
+        for k in range(N):
+            m = _imu_msg(t[k], gyr[k], acc[k])
+            del m["orientation_covariance"]
+            w.write_message("/imu", schema, m, log_time=int(t[k]))
+        w.finish()
+    log = read_log(path)
+    assert np.array_equal(log.t_ns, t)
+    assert np.array_equal(log.gyr_b, gyr) and np.array_equal(log.acc_b, acc)
+    assert "orientation" not in log.provenance
+    assert "no orientation_covariance" in log.provenance["imu_schema"]

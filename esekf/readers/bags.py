@@ -310,9 +310,13 @@ def _decode_slow(
         except Exception as e:
             raise LogError(f"cannot decode message ({type(e).__name__}: {e})", path=src, topic=topic,
                            index=i) from None
-        stamp = msg.header.stamp
-        t_ns[i] = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-        floats[i] = _fields(msg, msgtype)
+        try:
+            stamp = msg.header.stamp
+            t_ns[i] = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+            floats[i] = _fields(msg, msgtype)
+        except AttributeError as e:
+            raise LogError(f"the message has no field {e.name} (the bag's definition of {msgtype} "
+                           "lacks it)", path=src, topic=topic, index=i) from None
     return t_ns, floats
 
 
@@ -324,12 +328,18 @@ def _xyzw(q: Any) -> list[float]:
     return [q.x, q.y, q.z, q.w]
 
 
+def _cov(msg: Any, name: str) -> list[float]:
+    # Some converters strip the covariances from the definition; they are not used here.
+    v = getattr(msg, name, None)
+    return [float("nan")] * 9 if v is None else list(v)
+
+
 def _fields(msg: Any, msgtype: str) -> list[float]:
     """The same float layout the fast path yields; for Transform/Odometry just xyzw."""
     if msgtype == IMU_TYPE:
-        return [*_xyzw(msg.orientation), *msg.orientation_covariance, *_xyz(msg.angular_velocity),
-                *msg.angular_velocity_covariance, *_xyz(msg.linear_acceleration),
-                *msg.linear_acceleration_covariance]
+        return [*_xyzw(msg.orientation), *_cov(msg, "orientation_covariance"), *_xyz(msg.angular_velocity),
+                *_cov(msg, "angular_velocity_covariance"), *_xyz(msg.linear_acceleration),
+                *_cov(msg, "linear_acceleration_covariance")]
     if msgtype == MAG_TYPE:
         return [*_xyz(msg.magnetic_field), *msg.magnetic_field_covariance]
     if msgtype == "geometry_msgs/msg/PoseStamped":

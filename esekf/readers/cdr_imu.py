@@ -38,6 +38,7 @@ __all__ = [
     "encode_fixed",
     "flatten_ros1",
     "flatten_ros2",
+    "top_field_names",
 ]
 
 # Field type -> numpy dtype code (without byte order). "?" is read as uint8 and turned
@@ -103,6 +104,18 @@ def _sections(schema_name: str, text: str) -> dict[str, tuple[str, list[tuple[st
         pkg, name = current.split("/")[0], current.split("/")[-1]
         defs[f"{pkg}/{name}"] = (pkg, _fields(part))
     return defs
+
+
+def top_field_names(schema_name: str, text: str) -> set[str] | None:
+    """Names of the fields of the schema's own message (not its dependencies), or None
+    when the text cannot be split into definitions."""
+    try:
+        defs = _sections(schema_name, text)
+    except Exception:
+        return None
+    top = schema_name.split("/")[0] + "/" + schema_name.split("/")[-1]
+    fields = defs.get(top, (None, None))[1]
+    return None if fields is None else {name for _, name in fields}
 
 
 def _fields(part: str) -> list[tuple[str, str]] | None:

@@ -404,6 +404,8 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         raise LogError("the topic has no messages", path=src, topic=imu.topic)
     t = _times(imu, options, notes, src)
     notes["imu_topic"] = choice.imu.describe()
+    if choice.imu.notes:
+        notes["imu_schema"] = "; ".join(choice.imu.notes)
     notes["imu_decoder"] = f"{imu.n_fast} messages by the numpy fixed-layout decoder, {imu.n_slow} by " + (
         ", ".join(sorted(imu.decoders - {"numpy fixed-layout"})) or "the official decoder"
     )

@@ -126,6 +126,22 @@ def _family(schema_encoding: str, message_encoding: str) -> str | None:
     return None
 
 
+def _imu_columns(family: str, sname: str, mf: McapFile, cid: int, columns: dict) -> tuple[dict, tuple]:
+    """The IMU columns this schema has: some converters strip the covariances, which are
+    only used to count the messages that carry an orientation."""
+    from esekf.readers.cdr_imu import top_field_names
+
+    schema = mf.schemas.get(mf.channels[cid].schema_id)
+    text = schema.data.decode("utf-8", errors="replace") if schema else ""
+    names = top_field_names(sname, text)
+    if names is None or "orientation_covariance" in names:
+        return columns, ()
+    return (
+        {k: v for k, v in columns.items() if k != "ori_cov0"},
+        ("the schema has no orientation_covariance: orientations in the messages are not counted",),
+    )
+
+
 def list_topics(mf: McapFile) -> list[TopicInfo]:
     """All topics of the file, classified, in order of first channel id."""
     groups: dict[tuple, list[int]] = {}
@@ -150,6 +166,8 @@ def list_topics(mf: McapFile) -> list[TopicInfo]:
             entry = ROS_TYPES.get(ros_type_key(sname))
             if entry is not None:
                 kind, columns, has_header = entry
+                if kind == "imu":
+                    columns, notes = _imu_columns(family, sname, mf, cids[0], columns)
                 if kind != "flag" or topic == MOVEMENT_TOPIC:
                     fields = FieldMap(
                         kind,
