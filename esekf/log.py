@@ -93,6 +93,8 @@ class ImuLog:
     topic: str | None = None
     provenance: dict[str, str] = field(default_factory=dict)
     repairs: tuple[Repair, ...] = ()
+    # What the reader left out or decided that the user should hear (one line each).
+    notices: tuple[str, ...] = ()
     policy: LogPolicy = field(default_factory=LogPolicy)
 
     def __post_init__(self) -> None:
@@ -200,6 +202,7 @@ class ImuLog:
             topic=self.topic,
             provenance=dict(self.provenance),
             repairs=self.repairs,
+            notices=self.notices,
             policy=self.policy,
         )
 
@@ -209,7 +212,7 @@ class ImuLog:
             t_ns=self.t_ns, gyr_b=self.gyr_b, acc_b=self.acc_b, truth=self.truth,
             score_mask=self.score_mask, frame_id=self.frame_id, name=self.name,
             source=self.source, topic=self.topic, provenance=dict(self.provenance),
-            repairs=self.repairs, policy=self.policy,
+            repairs=self.repairs, notices=self.notices, policy=self.policy,
         )
 
 

@@ -283,8 +283,11 @@ def test_missing_and_wrong_type_topics(tmp_path: Path) -> None:
 def test_truth_topic_choice(tmp_path: Path) -> None:
     d = _data(100)
     path = _write_bag(tmp_path / "g.bag", 1, d, truth_topics=("/gt/a", "/gt/b"))
-    with pytest.raises(LogError, match=r"several ground-truth topics: /gt/a .*, /gt/b .*or an empty name"):
-        read_bag(path)
+    log = read_bag(path)
+    assert log.truth is None and np.array_equal(log.t_ns, d["t"])
+    (notice,) = log.notices
+    assert "ground truth not read: 2 topics look like references" in notice
+    assert "/gt/a" in notice and "/gt/b" in notice and "--truth-topic" in notice
     assert read_bag(path, ReadOptions(truth_topic="")).truth is None
     assert read_bag(path, ReadOptions(truth_topic="/gt/b")).provenance["truth_topic"] == "/gt/b"
     assert read_bag(path, ReadOptions(truth_topic="", mag_topic="")).mag_b is None
@@ -446,3 +449,30 @@ def test_imu_definition_without_covariances(tmp_path: Path) -> None:
     log = read_log(tmp_path / "nc")
     assert np.array_equal(log.t_ns, d["t"])
     assert np.array_equal(log.gyr_b, d["gyr"]) and np.array_equal(log.acc_b, d["acc"])
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_wheel_odometry_is_not_taken_as_ground_truth(tmp_path: Path, ros: int) -> None:
+    d = _data(200)
+    path = _write_bag(tmp_path / ("o.bag" if ros == 1 else "o"), ros, d, truth_type="nav_msgs/msg/Odometry",
+                      truth_topics=("/odom",))
+    log = read_bag(path)
+    assert np.array_equal(log.t_ns, d["t"]) and np.array_equal(log.gyr_b, d["gyr"])
+    assert log.truth is None
+    (notice,) = log.notices
+    assert notice.startswith("ground truth not read: /odom (nav_msgs/msg/Odometry)")
+    assert "--truth-topic /odom" in notice
+    named = read_bag(path, ReadOptions(truth_topic="/odom"))
+    assert named.truth is not None and named.notices == ()
+    np.testing.assert_allclose(named.truth.q_rb_wxyz, d["q"], rtol=0, atol=1e-15)
+
+
+def test_all_zero_ground_truth_in_a_bag_is_left_out(tmp_path: Path) -> None:
+    d = _data(200)
+    d["q"] = np.zeros_like(d["q"])
+    path = _write_bag(tmp_path / "z.bag", 1, d, truth_topics=("/vicon/body",))
+    log = read_bag(path)
+    assert log.truth is None and np.array_equal(log.acc_b, d["acc"])
+    assert "orientations are not unit quaternions (all zero)" in log.notices[0]
+    with pytest.raises(LogError, match="ground-truth orientation is not a unit quaternion"):
+        read_bag(path, ReadOptions(truth_topic="/vicon/body"))

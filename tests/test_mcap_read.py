@@ -165,7 +165,7 @@ def test_several_candidates_are_an_error_listing_them(tmp_path):
     assert len(log) == 100 and log.topic == "/imu/b"
 
 
-def test_ambiguous_truth_and_mag_are_errors_unless_chosen(tmp_path):
+def test_ambiguous_truth_is_left_out_with_a_notice_unless_chosen(tmp_path):
     t, gyr, acc = _motion()
     q = {"header": {"stamp": _stamp(int(t[0])), "frame_id": "w"}, "quaternion": {"w": 1.0}}
     qs = [(t[k], {**q, "header": {"stamp": _stamp(int(t[k])), "frame_id": "w"}}) for k in range(N)]
@@ -178,8 +178,11 @@ def test_ambiguous_truth_and_mag_are_errors_unless_chosen(tmp_path):
             "/gt2": ("geometry_msgs/msg/QuaternionStamped", qs),
         },
     )
-    with pytest.raises(LogError, match=r"2 ground-truth orientation topics: /gt1 .*; /gt2 .*truth_topic"):
-        read_log(path)
+    log = read_log(path)
+    assert log.truth is None and len(log) == N
+    (notice,) = log.notices
+    assert "ground truth not read: 2 topics look like references" in notice
+    assert "/gt1" in notice and "/gt2" in notice and "--truth-topic" in notice
     assert read_log(path, truth_topic="/gt2").truth is not None
     assert read_log(path, truth_topic="").truth is None
 

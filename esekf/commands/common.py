@@ -120,6 +120,8 @@ def read_one(path: str | Path, args: argparse.Namespace) -> ImuLog:
     log = read_log(path, read_options(args))
     for r in log.repairs:
         warn(f"{path}: repaired: {r}")
+    for n in log.notices:
+        warn(f"{path}: {n}")
     return log
 
 

@@ -121,12 +121,16 @@ def describe(path: Path, fmt: str, log) -> dict:
     except LogError as e:
         units["check"] = e.problem
     d["units"] = units
+    why = (log.provenance or {}).get("truth")  # the reader's reason for its choice, where it chose
     if log.truth is not None:
         d["truth"] = {
             "frame_id": log.truth.frame_id,
             "samples": len(log.truth),
             "valid": int(np.count_nonzero(log.truth.valid)),
+            "why": why,
         }
+    elif why is not None:
+        d["truth"] = {"samples": 0, "why": why}
     if log.score_mask is not None:
         d["score_mask"] = {"samples": int(np.count_nonzero(log.score_mask))}
     d["provenance"] = dict(log.provenance or {})
@@ -238,7 +242,13 @@ def format_info(d: dict) -> str:
             lines.append(f"mag delay  not estimated: {dl['not_estimated']}")
     if "truth" in d:
         t = d["truth"]
-        lines.append(f"truth      {t['samples']} samples ({t['valid']} valid), frame {t['frame_id']}")
+        why = f": {t['why']}" if t.get("why") else ""
+        if t["samples"]:
+            lines.append(
+                f"truth      {t['samples']} samples ({t['valid']} valid), frame {t['frame_id']}{why}"
+            )
+        else:
+            lines.append(f"truth      none{why}")
     if "score_mask" in d:
         lines.append(f"scored     {d['score_mask']['samples']} samples in the movement mask")
     u = d["units"]
@@ -248,6 +258,8 @@ def format_info(d: dict) -> str:
         f"{u['acc_median_norm_m_s2']:.3f} m/s^2{mag}: {u['check']}"
     )
     for k, v in d["provenance"].items():
+        if k == "truth" and "truth" in d:
+            continue  # on the truth line
         lines.append(f"  {k}: {v}")
     for r in d["repairs"]:
         lines.append(f"lenient    {r}")

@@ -307,6 +307,8 @@ def _provenance_md(args: argparse.Namespace, log, results, summary) -> str:
         lines.append(f"- {k}: {v}")
     for r in log.repairs:
         lines.append(f"- repaired: {r}")
+    for n in log.notices:
+        lines.append(f"- notice: {n}")
     lines += ["", "## result", ""]
     d = summary.as_dict()
     lines.append(f"- mode: {d['mode']}, {results.config.convention}/{results.config.error} error")

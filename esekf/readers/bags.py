@@ -4,8 +4,11 @@ IMU from ``sensor_msgs/Imu``; magnetometer from ``sensor_msgs/MagneticField`` (t
 converted to microtesla and put on the IMU timeline by :func:`esekf.readers.align.align_mag`);
 ground truth from ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
 ``QuaternionStamped``, ``TransformStamped`` or ``nav_msgs/Odometry`` (the orientation of the
-child/body frame in the header's frame, taken as sensor-to-reference). Topics are detected
-when there is exactly one candidate; ``truth_topic=""`` (or ``mag_topic=""``) means none.
+child/body frame in the header's frame, taken as sensor-to-reference). The IMU and
+magnetometer topics are detected when there is exactly one candidate; ground truth, being
+optional, only from a topic that is plausibly a reference (:mod:`esekf.readers.reference`),
+else the IMU is read without it and a notice says why. ``truth_topic=""`` (or
+``mag_topic=""``) means none.
 Stamps are the header's or the recorder's log time, by ``ReadOptions.stamp``.
 
 Messages whose layout is a header followed by float64 fields only (Imu, MagneticField,
@@ -26,9 +29,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from esekf.errors import LogError, Repair
-from esekf.log import GroundTruth, ImuLog, make_log
+from esekf.log import ImuLog, make_log
 from esekf.readers import ReadOptions
 from esekf.readers.align import align_mag
+from esekf.readers.reference import Candidate, TruthPick, content_doubt, ground_truth, not_used, pick_truth
 from esekf.validate import check_tesla, find_bad_stamps
 
 if TYPE_CHECKING:
@@ -94,7 +98,11 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         }
         imu = _choose(topics, options.imu_topic, (IMU_TYPE,), "IMU", src, required=True)
         mag = _choose(topics, options.mag_topic, (MAG_TYPE,), "magnetometer", src)
-        truth = _choose(topics, options.truth_topic, TRUTH_TYPES, "ground-truth", src)
+        pick: TruthPick | None = None
+        if options.truth_topic is None:
+            truth, pick = _auto_truth(reader, topics)
+        else:
+            truth = _choose(topics, options.truth_topic, TRUTH_TYPES, "ground-truth", src)
         assert imu is not None
         wanted = [t for t in (imu, mag, truth) if t is not None]
 
@@ -114,13 +122,26 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
 
         ros2 = not is_ros1
         decoded = {}
+        truth_doubt = None
         for t in wanted:
-            if not raws[t.name]:
-                raise LogError("the topic holds no messages", path=src, topic=t.name)
-            assert t.msgtype is not None
-            decoded[t.name] = _decode(reader, raws[t.name], t.msgtype, ros2, src, t.name)
+            try:
+                if not raws[t.name]:
+                    raise LogError("the topic holds no messages", path=src, topic=t.name)
+                assert t.msgtype is not None
+                decoded[t.name] = _decode(reader, raws[t.name], t.msgtype, ros2, src, t.name)
+            except LogError as e:
+                if t is not truth or pick is None:
+                    raise
+                truth_doubt = e.problem  # ground truth is optional: an automatic pick is let go
         frame_id = _frame_id(reader, raws[imu.name][0], IMU_TYPE, src, imu.name)
-        truth_frame = _frame_id(reader, raws[truth.name][0], truth.msgtype, src, truth.name) if truth else ""
+        truth_frame = ""
+        if truth is not None and truth_doubt is None:
+            try:
+                truth_frame = _frame_id(reader, raws[truth.name][0], truth.msgtype, src, truth.name)
+            except LogError as e:
+                if pick is None:
+                    raise
+                truth_doubt = e.problem
 
     def stamps(topic: _Topic) -> np.ndarray:
         if options.stamp == "log":
@@ -152,9 +173,25 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         mag_b, mag_new = align_mag(t_imu, t_mag, m_ut)
 
     gt = None
+    why = pick.why if pick is not None else None
+    notice = pick.notice if pick is not None else None
     if truth is not None:
-        gt = _truth(stamps(truth), decoded[truth.name][1], truth_frame or "reference", options.repair,
-                    repairs, src, truth.name)
+        try:
+            if truth_doubt is not None:
+                raise LogError(truth_doubt)
+            t_gt = stamps(truth)
+            floats = decoded[truth.name][1]
+            # Poses carry the position first; the other types yield just x, y, z, w.
+            q = (floats[:, 3:7] if floats.shape[1] > 4 else floats[:, 0:4])[:, [3, 0, 1, 2]]
+            if pick is not None and (doubt := content_doubt(t_gt, q, t_imu)) is not None:
+                raise LogError(doubt)
+            gt = ground_truth(t_gt, q, truth_frame or "reference", options.repair and pick is None,
+                              repairs, src, truth.name)
+        except LogError as e:
+            if pick is None:
+                raise
+            why = f"{truth.name} ({truth.msgtype}): {e.problem}"
+            notice = not_used([truth.name], why)
 
     provenance = {
         "format": "ROS 1 bag" if is_ros1 else "ROS 2 bag",
@@ -163,8 +200,10 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
     }
     if mag is not None:
         provenance["mag_topic"] = mag.name
-    if truth is not None:
+    if gt is not None and truth is not None:
         provenance["truth_topic"] = truth.name
+    if why is not None:
+        provenance["truth"] = why
     return make_log(
         t_imu, gyr, acc, mag_b,
         mag_new=mag_new,
@@ -177,6 +216,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         topic=imu.name,
         repairs=repairs,
         provenance=provenance,
+        notices=(notice,) if notice else (),
     )
 
 
@@ -248,6 +288,28 @@ def _choose(
     if not required:
         return None
     raise LogError(f"no {kinds} topic in the bag; it has: {_describe(list(topics.values()))}", path=src)
+
+
+def _auto_truth(reader: AnyReader, topics: dict[str, _Topic]) -> tuple[_Topic | None, TruthPick | None]:
+    """The one plausible reference among the ground-truth topics (see esekf.readers.reference)."""
+    found = [t for t in topics.values() if t.msgtype in TRUTH_TYPES and t.count > 0]
+    if not found:
+        return None, None
+    cands = [Candidate(t.name, t.msgtype or "", t.count, _first_frames(reader, t)) for t in found]
+    pick = pick_truth(cands)
+    return (found[cands.index(pick.chosen)] if pick.chosen is not None else None), pick
+
+
+def _first_frames(reader: AnyReader, topic: _Topic) -> tuple[str, ...]:
+    """Header and child frame ids of the topic's first message; () when it cannot be read."""
+    try:
+        for _, _, raw in reader.messages(connections=topic.connections):
+            msg = reader.deserialize(raw, topic.msgtype)
+            frames = (msg.header.frame_id, getattr(msg, "child_frame_id", ""))
+            return tuple(str(f) for f in frames if f)
+    except Exception:  # a damaged message: the frames are unknown, which is a doubt too
+        return ()
+    return ()
 
 
 # -- decoding -----------------------------------------------------------------------------
@@ -387,33 +449,3 @@ def _clean_mag(t: np.ndarray, m: np.ndarray, repair: bool, repairs: list[Repair]
     if not (~drop).any():
         raise LogError("no usable magnetometer samples", path=src, topic=topic)
     return t[~drop], m[~drop]
-
-
-def _truth(t: np.ndarray, floats: np.ndarray, frame_id: str, repair: bool, repairs: list[Repair], src: str,
-           topic: str) -> GroundTruth:
-    # Poses carry the position first; the other types yield just x, y, z, w.
-    xyzw = floats[:, 3:7] if floats.shape[1] > 4 else floats[:, 0:4]
-    q = xyzw[:, [3, 0, 1, 2]]
-    norm = np.linalg.norm(q, axis=1)
-    bad_q = ~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-3)
-    bad_t = find_bad_stamps(t)
-    if repair:
-        if bad_q.any():
-            idx = np.flatnonzero(bad_q)
-            repairs.append(Repair(f"marked {idx.size} ground-truth sample(s) on {topic} unknown "
-                                  "(not a unit quaternion)", tuple(idx[:100].tolist())))
-            q = q.copy()
-            q[bad_q] = np.nan
-        if bad_t.any():
-            idx = np.flatnonzero(bad_t)
-            repairs.append(Repair(f"dropped {idx.size} ground-truth sample(s) on {topic} whose stamp "
-                                  "repeats or goes backwards", tuple(idx[:100].tolist())))
-            t, q = t[~bad_t], q[~bad_t]
-    elif bad_q.any():
-        k = int(np.argmax(bad_q))
-        raise LogError(f"ground-truth orientation is not a unit quaternion (norm {norm[k]:.6g})", path=src,
-                       topic=topic, index=k, hint="pass repair=True / --repair to mark such samples unknown")
-    try:
-        return GroundTruth(t, q, frame_id=frame_id)
-    except LogError as e:
-        raise e.located(path=src, topic=topic) from None

@@ -23,13 +23,15 @@ from pathlib import Path
 import numpy as np
 
 from esekf.errors import LogError, Repair
-from esekf.log import GroundTruth, ImuLog, make_log
+from esekf.log import ImuLog, make_log
 from esekf.readers import ReadOptions
 from esekf.readers.align import align_mag
 from esekf.readers.cdr_imu import FixedLayout, decode_fixed, flatten_ros1, flatten_ros2
 from esekf.readers.mcap_decode import FallbackDecoder
 from esekf.readers.mcap_records import McapFile
 from esekf.readers.mcap_topics import TopicInfo, choose_topics, list_topics
+from esekf.readers.mcap_truth import TruthOutcome, choose_truth, truth_samples
+from esekf.readers.reference import not_used
 from esekf.validate import check_tesla, find_bad_stamps
 
 __all__ = ["TopicData", "read_mcap", "read_topic"]
@@ -397,7 +399,8 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         notes["index"] = mf.index_note
         imu = read_topic(mf, choice.imu, src)
         mag = read_topic(mf, choice.mag, src) if choice.mag else None
-        truth = read_topic(mf, choice.truth, src) if choice.truth else None
+        truth_info, truth_pick = choose_truth(mf, choice)
+        truth, truth_error = _read_truth(mf, truth_info, truth_pick, src)
         movement = read_topic(mf, choice.movement, src) if choice.movement else None
 
     if len(imu) == 0:
@@ -444,22 +447,32 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
             )
 
     gt = None
-    if truth is not None and len(truth):
-        tt, q = _drop_bad(
-            _times(truth, options, notes, src),
-            truth.columns["q_xyzw"],
-            "ground-truth",
-            truth.topic,
-            src,
-            options.repair,
-            repairs,
-            check_finite=False,
-        )
+    notices: list[str] = []
+    outcome = None
+    if truth_error is not None:
+        outcome = TruthOutcome(None, truth_error, not_used([truth_info.topic], truth_error))
+    elif truth is not None and len(truth):
         try:
-            gt = GroundTruth(tt, q[:, [3, 0, 1, 2]], truth.frame_ids[0] if truth.frame_ids else "reference")
+            tt = _times(truth, options, notes, src)
         except LogError as e:
-            raise e.located(path=src, topic=truth.topic) from None
-        notes["truth_topic"] = choice.truth.describe() if choice.truth else truth.topic
+            if truth_pick is None:
+                raise
+            why = f"{truth_info.topic} ({truth_info.schema_name}): {e.problem}"
+            outcome = TruthOutcome(None, why, not_used([truth_info.topic], why))
+        else:
+            frame_gt = truth.frame_ids[0] if truth.frame_ids else "reference"
+            outcome = truth_samples(
+                tt, truth.columns["q_xyzw"], frame_gt, truth_info, truth_pick, t, options.repair, repairs, src
+            )
+        gt = outcome.truth
+        if gt is not None:
+            notes["truth_topic"] = truth_info.describe()
+    elif truth_pick is not None:
+        outcome = TruthOutcome(None, truth_pick.why, truth_pick.notice)
+    if outcome is not None and outcome.why:
+        notes["truth"] = outcome.why
+    if outcome is not None and outcome.notice:
+        notices.append(outcome.notice)
 
     mask = None
     if movement is not None and len(movement):
@@ -492,4 +505,20 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         topic=imu.topic,
         provenance=notes,
         repairs=tuple(repairs),
+        notices=tuple(notices),
     )
+
+
+def _read_truth(
+    mf: McapFile, info: TopicInfo | None, pick, src: str
+) -> tuple[TopicData | None, str | None]:
+    """The ground-truth topic's messages; an automatically chosen one that cannot be decoded
+    gives (None, why) instead of an error: ground truth is optional."""
+    if info is None:
+        return None, None
+    try:
+        return read_topic(mf, info, src), None
+    except LogError as e:
+        if pick is None:
+            raise
+        return None, f"{info.topic} ({info.schema_name}): {e.problem}"

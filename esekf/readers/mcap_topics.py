@@ -4,7 +4,8 @@ Every topic is classified by its schema: ROS 2 (``ros2msg`` + CDR) and ROS 1
 (``ros1msg`` + ``ros1``) by message type, JSON and protobuf by the fields their schema
 declares (see :mod:`esekf.readers.mcap_decode`). A topic the user names must exist and be
 of a usable kind; otherwise a topic is detected when it is the only candidate, and several
-candidates are an error that lists them with their message counts.
+candidates are an error that lists them with their message counts. Ground truth, being
+optional, is chosen by the reader among the candidates (:mod:`esekf.readers.reference`).
 """
 
 from __future__ import annotations
@@ -186,10 +187,14 @@ def list_topics(mf: McapFile) -> list[TopicInfo]:
 
 @dataclass(frozen=True)
 class TopicChoice:
+    """The topics to read. ``truth`` is set only when named; otherwise the reader decides
+    among ``truth_candidates`` (see :mod:`esekf.readers.reference`)."""
+
     imu: TopicInfo
     mag: TopicInfo | None
     truth: TopicInfo | None
     movement: TopicInfo | None
+    truth_candidates: tuple[TopicInfo, ...] = ()
 
 
 def _unsupported(t: TopicInfo) -> str:
@@ -276,8 +281,13 @@ def choose_topics(topics: list[TopicInfo], options, path: str) -> TopicChoice:
     imu = _pick(topics, "imu", options.imu_topic, path, required=True)
     assert imu is not None
     mag = _pick(topics, "mag", options.mag_topic, path, required=False)
-    truth = _pick(topics, "truth", options.truth_topic, path, required=False)
+    truth = None
+    candidates: tuple[TopicInfo, ...] = ()
+    if options.truth_topic is None:
+        candidates = tuple(t for t in topics if t.kind == "truth" and t.count != 0)
+    else:
+        truth = _pick(topics, "truth", options.truth_topic, path, required=False)
     movement = next(
         (t for t in topics if t.kind == "flag" and t.topic == MOVEMENT_TOPIC and t.count != 0), None
     )
-    return TopicChoice(imu, mag, truth, movement)
+    return TopicChoice(imu, mag, truth, movement, candidates)
