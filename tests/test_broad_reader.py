@@ -156,14 +156,15 @@ def test_truncated_mat(tmp_path: Path, keep: float) -> None:
     whole = _save(tmp_path / "whole.mat", _trial()).read_bytes()
     cut = tmp_path / "cut.mat"
     cut.write_bytes(whole[: int(len(whole) * keep)])
-    with pytest.raises(LogError, match=r"cut\.mat: (cannot read as a Matlab \.mat file|not a BROAD trial)"):
+    truncated = r"cut\.mat: (the \.mat file ends inside .*: it is truncated|not a BROAD trial)"
+    with pytest.raises(LogError, match=truncated):
         read_log(cut)
 
 
 def test_garbage_with_mat_suffix(tmp_path: Path) -> None:
     junk = tmp_path / "junk.mat"
     junk.write_bytes(b"this is not a matlab file at all" * 20)
-    with pytest.raises(LogError, match=r"junk\.mat: cannot read as a Matlab \.mat file"):
+    with pytest.raises(LogError, match=r"junk\.mat: not a Matlab \.mat file: no MAT-file header"):
         read_log(junk)
 
 
@@ -196,5 +197,5 @@ def test_truncated_hdf5(tmp_path: Path) -> None:
         f["imu_gyr"] = np.zeros((5000, 3))
     cut = tmp_path / "cut.hdf5"
     cut.write_bytes(path.read_bytes()[:3000])
-    with pytest.raises(LogError, match=r"cut\.hdf5: cannot read as an HDF5 file"):
+    with pytest.raises(LogError, match=r"cut\.hdf5: cannot read an HDF5 file: its HDF5 data cannot be read"):
         read_broad(cut, ReadOptions())

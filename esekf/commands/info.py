@@ -149,9 +149,9 @@ def mcap_channels(path: Path) -> dict:
             h = r.get_header()
             out["profile"], out["library"] = h.profile, h.library
             s = r.get_summary()
-        except Exception as e:  # a damaged file: the reader's own check says what is wrong
+        except Exception:  # a damaged file: esekf's reader says what is wrong (in "index")
             out["summary"] = False
-            out["error"] = f"{type(e).__name__}: {e}"
+            out["damaged"] = True
             return out
     if s is None:
         out["summary"] = False
@@ -191,8 +191,8 @@ def format_info(d: dict) -> str:
                 if m["summary"]
                 else ", no summary: "
                 + (
-                    f"the file is damaged or cut off ({m['error']})"
-                    if "error" in m
+                    "the file is damaged or cut off"
+                    if m.get("damaged")
                     else "an unindexed file, read by a linear scan"
                 )
             )
@@ -263,5 +263,6 @@ def format_info(d: dict) -> str:
         lines.append(f"  {k}: {v}")
     for r in d["repairs"]:
         lines.append(f"lenient    {r}")
-    lines.append(f"check      {d['check']}")
+    # A failed check is printed once, as the error on stderr.
+    lines.append("check      ok" if d["check"] == "ok" else "check      failed: the error follows on stderr")
     return "\n".join(lines) + "\n"

@@ -16,6 +16,7 @@ stored transposed (as Matlab's own v7.3 files, which are HDF5, store them).
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -120,17 +121,36 @@ def read_broad(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
 def _load_mat(path: Path) -> dict[str, object]:
     import scipy.io
 
+    src = str(path)
+    with path.open("rb") as f:
+        head = f.read(128)
+    if len(head) == 128 and head[124:126] == b"\x00\x02"[::-1 if head[126:128] == b"IM" else 1]:
+        pass
     try:
-        raw = scipy.io.loadmat(str(path))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # scipy warns about odd headers; the checks below speak
+            raw = scipy.io.loadmat(src)
     except NotImplementedError:
         # Matlab v7.3 files are HDF5 behind a 512-byte header; h5py reads them.
         return _load_hdf5(path)
     except Exception as e:  # scipy raises many types on corrupt input (OSError, ValueError, ...)
-        raise LogError(
-            f"cannot read as a Matlab .mat file ({type(e).__name__}: {e})",
-            path=str(path), hint="the file is truncated or corrupt",
-        ) from None
+        raise LogError(_mat_problem(path, head, e), path=src) from None
     return {k: v for k, v in raw.items() if not k.startswith("__")}
+
+
+def _mat_problem(path: Path, head: bytes, e: Exception) -> str:
+    """What is wrong with a .mat file scipy cannot read, in words about the file."""
+    size = path.stat().st_size
+    version, mark = head[124:126], head[126:128]
+    if len(head) < 128 and head.startswith(b"MATLAB"):
+        return f"the .mat file ends inside its 128-byte header, after {size} bytes: it is truncated"
+    if len(head) < 128 or mark not in (b"IM", b"MI") or version not in (b"\x00\x01", b"\x01\x00"):
+        if not head.startswith(b"MATLAB"):
+            return f"not a Matlab .mat file: no MAT-file header (the file starts with {head[:8]!r})"
+        return "not a readable Matlab .mat file: its 128-byte header is damaged (version or byte-order mark)"
+    if isinstance(e, OSError):
+        return f"the .mat file ends inside a variable after {size} bytes: it is truncated"
+    return "a variable's record in the .mat file is damaged: the file is corrupt"
 
 
 def _load_hdf5(path: Path) -> dict[str, object]:
@@ -149,9 +169,14 @@ def _load_hdf5(path: Path) -> dict[str, object]:
             for k, v in f.items():
                 if isinstance(v, h5py.Dataset):
                     out[k] = _transposed(np.asarray(v[()]))
-    except OSError as e:
+    except Exception:  # h5py raises OSError, KeyError, RuntimeError... on damaged files
+        with path.open("rb") as f:
+            head = f.read(520)
+        what = "a Matlab v7.3 .mat file" if head.startswith(b"MATLAB") else "an HDF5 file"
+        found = head.startswith(HDF5_MAGIC) or head[512:520] == HDF5_MAGIC
+        problem = "its HDF5 data cannot be read" if found else "it holds no HDF5 data where HDF5 data belongs"
         raise LogError(
-            f"cannot read as an HDF5 file ({e})", path=str(path), hint="the file is truncated or corrupt"
+            f"cannot read {what}: {problem}", path=str(path), hint="the file is truncated or corrupt"
         ) from None
     return out
 

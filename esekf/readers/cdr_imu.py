@@ -38,6 +38,7 @@ __all__ = [
     "encode_fixed",
     "flatten_ros1",
     "flatten_ros2",
+    "ros_schema_problem",
     "top_field_names",
 ]
 
@@ -116,6 +117,73 @@ def top_field_names(schema_name: str, text: str) -> set[str] | None:
     top = schema_name.split("/")[0] + "/" + schema_name.split("/")[-1]
     fields = defs.get(top, (None, None))[1]
     return None if fields is None else {name for _, name in fields}
+
+
+_FIELD_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+_TYPE = re.compile(r"^([A-Za-z][A-Za-z0-9_]*(?:/[A-Za-z][A-Za-z0-9_]*){0,2})(<=\d+)?(\[(?:<=)?\d*\])?$")
+
+
+def ros_schema_problem(family: str, schema_name: str, text: str) -> str | None:
+    """The first thing wrong with a ROS message definition, in words, or None.
+
+    Looks at the lines of every definition the message needs: each must be ``type name``
+    (or a constant), and each type a primitive, a string, or a definition the text holds.
+    """
+    prims = _PRIMS_ROS2 if family == "ros2" else _PRIMS_ROS1
+    builtins = _ROS2_BUILTINS if family == "ros2" else _ROS1_BUILTINS
+    try:
+        defs = _sections(schema_name, text)
+    except Exception:
+        return "the text is not a list of message definitions"
+    raw: dict[str, list[str]] = {}
+    top = current = schema_name.split("/")[0] + "/" + schema_name.split("/")[-1]
+    text = "\n".join(ln for ln in text.splitlines() if ln.strip())
+    for part in re.split(r"^={3,}$", text, flags=re.MULTILINE):
+        lines = part.strip().splitlines()
+        if lines and lines[0].startswith("MSG:"):
+            name = lines[0][4:].strip()
+            current = name.split("/")[0] + "/" + name.split("/")[-1]
+            lines = lines[1:]
+        raw[current] = lines
+    seen: set[str] = set()
+
+    def check(key: str, where: str) -> str | None:
+        if key in seen or key in builtins:
+            return None
+        seen.add(key)
+        if key not in defs:
+            return f"{where} has type {key}, which the schema text does not define"
+        pkg = defs[key][0]
+        for line in raw.get(key, []):
+            code = line.split("#", 1)[0].replace("\t", " ").strip()
+            if not code:
+                continue
+            type_string, _, rest = code.partition(" ")
+            rest = rest.strip()
+            if not rest:
+                return f"line {line.strip()!r} of {key} is not a field ('type name')"
+            if "=" in rest:
+                continue  # a constant, as _fields reads it
+            field_name = rest.split(" ", 1)[0]
+            m = _TYPE.match(type_string)
+            if m is None or not _FIELD_NAME.match(field_name):
+                return f"line {line.strip()!r} of {key} is not a field ('type name')"
+            base = m.group(1)
+            if base in prims or base in ("string", "wstring") or base in builtins:
+                continue
+            if family == "ros1" and base in ("time", "duration"):
+                continue
+            parts = base.split("/")
+            if len(parts) == 1:
+                sub = "std_msgs/Header" if (family == "ros1" and base == "Header") else f"{pkg}/{base}"
+            else:
+                sub = f"{parts[0]}/{parts[-1]}"
+            problem = check(sub, f"field {field_name} of {key}")
+            if problem:
+                return problem
+        return None
+
+    return check(top, "the message")
 
 
 def _fields(part: str) -> list[tuple[str, str]] | None:

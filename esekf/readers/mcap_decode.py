@@ -15,9 +15,13 @@ when present, the frame from ``header.frame_id`` or ``frame_id``.
 
 from __future__ import annotations
 
+import io
 import json
+import logging
 import re
+import warnings
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager, redirect_stderr, redirect_stdout
 from typing import Any
 
 from mcap.records import Channel, Schema
@@ -25,7 +29,7 @@ from mcap.records import Channel, Schema
 from esekf.errors import LogError
 from esekf.readers.mcap_topics import FieldMap
 
-__all__ = ["FallbackDecoder", "classify_schema"]
+__all__ = ["FallbackDecoder", "classify_schema", "quiet", "schema_problem"]
 
 Tree = dict[str, "Tree | None"]
 
@@ -131,6 +135,36 @@ def classify_schema(
     return None, ()
 
 
+@contextmanager
+def quiet():
+    """Keep what a library prints, logs or warns off the terminal: esekf says it in one line.
+
+    The ROS 2 parser bundled with mcap_ros2 prints each bad schema line to stderr before
+    raising; the exception carries the same text.
+    """
+    sink = io.StringIO()
+    with warnings.catch_warnings(), redirect_stderr(sink), redirect_stdout(sink):
+        warnings.simplefilter("ignore")
+        logging.disable(logging.CRITICAL)
+        try:
+            yield
+        finally:
+            logging.disable(logging.NOTSET)
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def schema_problem(family: str, schema: Schema) -> str | None:
+    """What is wrong with a ROS schema's text, in esekf's words (None: nothing found)."""
+    from esekf.readers.cdr_imu import ros_schema_problem
+
+    if family not in ("ros2", "ros1"):
+        return None
+    return ros_schema_problem(family, schema.name, schema.data.decode("utf-8", errors="replace"))
+
+
 _PART = re.compile(r"^(\w+)(?:\[(\d+)\])?$")
 
 
@@ -164,20 +198,21 @@ class FallbackDecoder:
             family
         ]
         try:
-            if family == "ros2":
-                from mcap_ros2.decoder import DecoderFactory
+            with quiet():
+                if family == "ros2":
+                    from mcap_ros2.decoder import DecoderFactory
 
-                self._decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
-            elif family == "ros1":
-                from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+                    self._decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
+                elif family == "ros1":
+                    from mcap_ros1.decoder import DecoderFactory as Ros1Factory
 
-                self._decode = Ros1Factory().decoder_for(channel.message_encoding, schema)
-            elif family == "protobuf":
-                from mcap_protobuf.decoder import DecoderFactory as ProtoFactory
+                    self._decode = Ros1Factory().decoder_for(channel.message_encoding, schema)
+                elif family == "protobuf":
+                    from mcap_protobuf.decoder import DecoderFactory as ProtoFactory
 
-                self._decode = ProtoFactory().decoder_for(channel.message_encoding, schema)
-            else:
-                self._decode = json.loads
+                    self._decode = ProtoFactory().decoder_for(channel.message_encoding, schema)
+                else:
+                    self._decode = json.loads
         except ImportError as e:
             raise LogError(
                 f"decoding {name} messages needs {e.name}, which is not installed",
@@ -186,9 +221,16 @@ class FallbackDecoder:
                 hint="pip install 'esekf[ros]'",
             ) from None
         except Exception as e:
-            raise LogError(f"cannot parse the schema {name}: {e}", path=path, topic=self.topic) from None
+            problem = schema_problem(family, schema) if schema is not None else None
+            raise LogError(
+                f"cannot parse the schema {name}: {problem or _one_line(e)}", path=path, topic=self.topic
+            ) from None
         if self._decode is None:
             raise LogError(f"unsupported schema {name} on topic {self.topic}", path=path, topic=self.topic)
+        # The official ROS decoders parse parts of a schema only when a message needs them:
+        # a definition that is missing shows first as a message that cannot be decoded.
+        self._schema_name = name
+        self._schema_problem = schema_problem(family, schema) if schema is not None else None
 
     def decode(self, datas: Sequence[bytes], paths: Sequence[str], first_index: int) -> dict[str, list]:
         """Field values per path for each message; ``first_index`` numbers them in errors."""
@@ -198,8 +240,14 @@ class FallbackDecoder:
             try:
                 msg = self._decode(data)
             except Exception as e:
+                if self._schema_problem:
+                    raise LogError(
+                        f"cannot parse the schema {self._schema_name}: {self._schema_problem}",
+                        path=self.path,
+                        topic=self.topic,
+                    ) from None
                 raise LogError(
-                    f"message cannot be decoded ({self.name}: {type(e).__name__}: {e})",
+                    f"message cannot be decoded ({self.name}: {type(e).__name__}: {_one_line(e)})",
                     path=self.path,
                     topic=self.topic,
                     index=first_index + k,
