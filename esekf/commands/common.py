@@ -70,7 +70,12 @@ def add_read_arguments(p: argparse.ArgumentParser) -> None:
         help="IMU topic (default: detected; several are an error that lists them)",
     )
     g.add_argument("--mag-topic", metavar="T", help="magnetometer topic (default: detected)")
-    g.add_argument("--truth-topic", metavar="T", help="ground-truth topic (default: detected; '' reads none)")
+    g.add_argument(
+        "--truth-topic",
+        metavar="T",
+        help="ground-truth topic (default: the one topic named or framed as a reference, e.g. mocap, "
+        "vicon, ground_truth; '' reads none)",
+    )
     g.add_argument(
         "--stamp",
         choices=("header", "log"),

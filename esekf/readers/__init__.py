@@ -21,8 +21,10 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 class ReadOptions:
     """What to read and how strictly.
 
-    imu_topic / mag_topic / truth_topic: None means detect (a single candidate is taken;
-    several are an error listing them). truth_topic="" means do not read ground truth.
+    imu_topic / mag_topic: None means detect (a single candidate is taken; several are an
+    error listing them). truth_topic: None means the one topic that is plausibly a reference,
+    if any (see :mod:`esekf.readers.reference`; on doubt none, with a notice in
+    ``ImuLog.notices``); "" means do not read ground truth; a name always wins.
     stamp: "header" (the message's header.stamp) or "log" (the recorder's log time).
     repair: drop NaN/inf samples and bad timestamps instead of refusing them (reported).
     """
