@@ -15,6 +15,7 @@ from cli_logs import motion, run_cli
 
 from esekf.errors import LogError
 from esekf.readers import read_log
+from esekf.readers.reference import Candidate, pick_truth, reference_reason
 from esekf.writers.ros2_log import Ros2McapWriter, stamp_fields
 
 ODOM = "nav_msgs/msg/Odometry"
@@ -156,3 +157,28 @@ def test_the_command_line_says_it_in_one_line(tmp_path: Path) -> None:
     info = run_cli(["info", mocap], cwd=tmp_path)
     (line,) = [ln for ln in info.stdout.splitlines() if ln.startswith("truth")]
     assert "/mocap/pose chosen as ground truth: its name says mocap" in line
+
+
+@pytest.mark.parametrize(
+    "topic,frames,plausible",
+    [
+        ("/vicon/firefly_sbx/firefly_sbx", (), True),  # EuRoC's bags
+        ("/vrpn_client/raw_transform", (), True),  # TUM-VI's
+        ("/ground_truth/state", ("world", "base_link"), True),  # a simulator's truth
+        ("/GroundTruth", (), True),
+        ("/gt1", (), True),
+        ("/optitrack/rigid_body_0", (), True),
+        ("/pose", ("mocap", "body"), True),
+        ("/odom", ("odom", "base_link"), False),
+        ("/odometry/filtered", ("odom", "base_footprint"), False),
+        ("/reference_pose", ("map",), False),  # a controller's setpoint
+        ("/imu/pose", ("imu_link",), False),  # the driver's own estimate
+        ("/length_gauge", (), False),
+    ],
+)
+def test_which_names_and_frames_say_reference(topic: str, frames: tuple, plausible: bool) -> None:
+    c = Candidate(topic, POSE, 100, frames)
+    assert (reference_reason(c) is not None) == plausible
+    pick = pick_truth([c])
+    assert (pick.chosen is c) == plausible
+    assert (pick.notice is None) == plausible

@@ -45,8 +45,9 @@ _LONG_WORDS = (
     "vrpn",
     "leica",
 )
-# Matched as whole words only ("gt" in "/gt/pose" or "/gt1", not in "/length").
-_SHORT_WORDS = ("gt", "truth", "reference")
+# Matched as whole words only ("gt" in "/gt/pose" or "/gt1", not in "/length"). Not
+# "reference": a controller's setpoint is called that too.
+_SHORT_WORDS = ("gt", "truth")
 # Words of odometry and estimators: such a topic is not a reference unless a reference word
 # is also there ("/ground_truth/odom" is a simulator's truth).
 _ESTIMATE_WORDS = (
