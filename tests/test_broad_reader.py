@@ -156,7 +156,7 @@ def test_truncated_mat(tmp_path: Path, keep: float) -> None:
     whole = _save(tmp_path / "whole.mat", _trial()).read_bytes()
     cut = tmp_path / "cut.mat"
     cut.write_bytes(whole[: int(len(whole) * keep)])
-    truncated = r"cut\.mat: (the \.mat file ends inside .*: it is truncated|not a BROAD trial)"
+    truncated = r"cut\.mat: (cannot read the \.mat file: it ends inside |not a BROAD trial)"
     with pytest.raises(LogError, match=truncated):
         read_log(cut)
 

@@ -103,8 +103,8 @@ def _corrupt_mats(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     header[124:128] = b"50"[::-1] + b"48"  # the "version 50, 48"
     cases = {
         "text.mat": (b"this is not a Matlab file at all\n" * 8, "not a Matlab .mat file: no MAT-file header"),
-        "cut.mat": (good[: len(good) // 2], "the .mat file ends inside a variable after"),
-        "header.mat": (bytes(header), "its 128-byte header is damaged"),
+        "cut.mat": (good[: len(good) // 2], "cannot read the .mat file: it ends inside a variable, after"),
+        "header.mat": (bytes(header), "cannot read the .mat file: its 128-byte header is damaged"),
         "v73.mat": (bytes(v73), "cannot read a Matlab v7.3 .mat file: it holds no HDF5 data"),
     }
     out = {}

@@ -143,14 +143,14 @@ def _mat_problem(path: Path, head: bytes, e: Exception) -> str:
     size = path.stat().st_size
     version, mark = head[124:126], head[126:128]
     if len(head) < 128 and head.startswith(b"MATLAB"):
-        return f"the .mat file ends inside its 128-byte header, after {size} bytes: it is truncated"
+        return f"cannot read the .mat file: it ends inside its 128-byte header, after {size} bytes"
     if len(head) < 128 or mark not in (b"IM", b"MI") or version not in (b"\x00\x01", b"\x01\x00"):
         if not head.startswith(b"MATLAB"):
             return f"not a Matlab .mat file: no MAT-file header (the file starts with {head[:8]!r})"
-        return "not a readable Matlab .mat file: its 128-byte header is damaged (version or byte-order mark)"
+        return "cannot read the .mat file: its 128-byte header is damaged (version or byte-order mark)"
     if isinstance(e, OSError):
-        return f"the .mat file ends inside a variable after {size} bytes: it is truncated"
-    return "a variable's record in the .mat file is damaged: the file is corrupt"
+        return f"cannot read the .mat file: it ends inside a variable, after {size} bytes (truncated)"
+    return "cannot read the .mat file: a variable's record is damaged (the file is corrupt)"
 
 
 def _load_hdf5(path: Path) -> dict[str, object]:

@@ -30,8 +30,7 @@ from esekf.readers.cdr_imu import FixedLayout, decode_fixed, flatten_ros1, flatt
 from esekf.readers.mcap_decode import FallbackDecoder
 from esekf.readers.mcap_records import McapFile
 from esekf.readers.mcap_topics import TopicInfo, choose_topics, list_topics
-from esekf.readers.mcap_truth import TruthOutcome, choose_truth, truth_samples
-from esekf.readers.reference import not_used
+from esekf.readers.mcap_truth import read_truth
 from esekf.validate import check_tesla, find_bad_stamps
 
 __all__ = ["TopicData", "read_mcap", "read_topic"]
@@ -399,8 +398,16 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         notes["index"] = mf.index_note
         imu = read_topic(mf, choice.imu, src)
         mag = read_topic(mf, choice.mag, src) if choice.mag else None
-        truth_info, truth_pick = choose_truth(mf, choice)
-        truth, truth_error = _read_truth(mf, truth_info, truth_pick, src)
+        truth = read_truth(
+            mf,
+            choice,
+            read_topic,
+            lambda d: _times(d, options, notes, src),
+            imu.times(options.stamp),
+            options.repair,
+            repairs,
+            src,
+        )
         movement = read_topic(mf, choice.movement, src) if choice.movement else None
 
     if len(imu) == 0:
@@ -446,33 +453,10 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
                 f"{tm.size - used} superseded or after the last IMU sample)"
             )
 
-    gt = None
-    notices: list[str] = []
-    outcome = None
-    if truth_error is not None:
-        outcome = TruthOutcome(None, truth_error, not_used([truth_info.topic], truth_error))
-    elif truth is not None and len(truth):
-        try:
-            tt = _times(truth, options, notes, src)
-        except LogError as e:
-            if truth_pick is None:
-                raise
-            why = f"{truth_info.topic} ({truth_info.schema_name}): {e.problem}"
-            outcome = TruthOutcome(None, why, not_used([truth_info.topic], why))
-        else:
-            frame_gt = truth.frame_ids[0] if truth.frame_ids else "reference"
-            outcome = truth_samples(
-                tt, truth.columns["q_xyzw"], frame_gt, truth_info, truth_pick, t, options.repair, repairs, src
-            )
-        gt = outcome.truth
-        if gt is not None:
-            notes["truth_topic"] = truth_info.describe()
-    elif truth_pick is not None:
-        outcome = TruthOutcome(None, truth_pick.why, truth_pick.notice)
-    if outcome is not None and outcome.why:
-        notes["truth"] = outcome.why
-    if outcome is not None and outcome.notice:
-        notices.append(outcome.notice)
+    if truth.topic is not None:
+        notes["truth_topic"] = truth.topic.describe()
+    if truth.why:
+        notes["truth"] = truth.why
 
     mask = None
     if movement is not None and len(movement):
@@ -497,7 +481,7 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         mag_new=mag_new,
         repair=options.repair,
         policy=options.policy,
-        truth=gt,
+        truth=truth.truth,
         score_mask=mask,
         frame_id=frame,
         name=path.stem,
@@ -505,20 +489,6 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         topic=imu.topic,
         provenance=notes,
         repairs=tuple(repairs),
-        notices=tuple(notices),
+        notices=(truth.notice,) if truth.notice else (),
     )
 
-
-def _read_truth(
-    mf: McapFile, info: TopicInfo | None, pick, src: str
-) -> tuple[TopicData | None, str | None]:
-    """The ground-truth topic's messages; an automatically chosen one that cannot be decoded
-    gives (None, why) instead of an error: ground truth is optional."""
-    if info is None:
-        return None, None
-    try:
-        return read_topic(mf, info, src), None
-    except LogError as e:
-        if pick is None:
-            raise
-        return None, f"{info.topic} ({info.schema_name}): {e.problem}"

@@ -8,7 +8,9 @@ automatically chosen topic's content is in doubt.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -19,7 +21,7 @@ from esekf.readers.mcap_records import McapFile
 from esekf.readers.mcap_topics import TopicChoice, TopicInfo
 from esekf.readers.reference import Candidate, TruthPick, content_doubt, ground_truth, not_used, pick_truth
 
-__all__ = ["TruthOutcome", "choose_truth", "first_frames", "truth_samples"]
+__all__ = ["TruthOutcome", "choose_truth", "first_frames", "read_truth"]
 
 _FRAME_PATHS = ("header.frame_id", "child_frame_id")
 
@@ -67,31 +69,52 @@ def choose_truth(mf: McapFile, choice: TopicChoice) -> tuple[TopicInfo | None, T
 
 @dataclass(frozen=True)
 class TruthOutcome:
+    """Ground truth read (or not), and what to say about it."""
+
     truth: GroundTruth | None
+    topic: TopicInfo | None  # the topic it came from
     why: str | None  # for the provenance: why this topic, or why none
     notice: str | None  # one line for the user when ground truth was left out
 
 
-def truth_samples(
-    t: np.ndarray,
-    q_xyzw: np.ndarray,
-    frame_id: str,
-    info: TopicInfo,
-    pick: TruthPick | None,
+def read_truth(
+    mf: McapFile,
+    choice: TopicChoice,
+    read: Callable[[McapFile, TopicInfo, str], Any],
+    times: Callable[[Any], np.ndarray],
     t_imu: np.ndarray,
     repair: bool,
     repairs: list[Repair],
     src: str,
 ) -> TruthOutcome:
-    """The chosen topic's samples; an automatic pick whose content is in doubt gives none."""
-    q = q_xyzw[:, [3, 0, 1, 2]]
-    if pick is None:  # named: its problems are errors (or repairs)
-        return TruthOutcome(ground_truth(t, q, frame_id, repair, repairs, src, info.topic), None, None)
-    doubt = content_doubt(t, q, t_imu)
-    if doubt is None:
-        try:
-            return TruthOutcome(ground_truth(t, q, frame_id, False, [], src, info.topic), pick.why, None)
-        except LogError as e:
-            doubt = e.problem
+    """The ground truth of the file: the named topic (whose problems are errors, or repairs
+    on request) or the one plausible reference, which any doubt leaves out with a notice.
+
+    ``read`` decodes a topic's messages, ``times`` gives their stamps (header or log time).
+    """
+    info, pick = choose_truth(mf, choice)
+    if info is None:
+        return TruthOutcome(None, None, pick.why if pick else None, pick.notice if pick else None)
+    if pick is None:
+        data = read(mf, info, src)
+        if not len(data):
+            return TruthOutcome(None, None, None, None)
+        q = data.columns["q_xyzw"][:, [3, 0, 1, 2]]
+        gt = ground_truth(times(data), q, _frame(data), repair, repairs, src, info.topic)
+        return TruthOutcome(gt, info, None, None)
+    try:
+        data = read(mf, info, src)
+        t = times(data)
+        q = data.columns["q_xyzw"][:, [3, 0, 1, 2]]
+        doubt = content_doubt(t, q, t_imu)
+        if doubt is None:
+            gt = ground_truth(t, q, _frame(data), False, [], src, info.topic)
+            return TruthOutcome(gt, info, pick.why, None)
+    except LogError as e:  # ground truth is optional: a broken candidate is let go
+        doubt = e.problem
     why = f"{info.topic} ({info.schema_name}): {doubt}"
-    return TruthOutcome(None, why, not_used([info.topic], why))
+    return TruthOutcome(None, None, why, not_used([info.topic], why))
+
+
+def _frame(data) -> str:
+    return data.frame_ids[0] if data.frame_ids else "reference"
