@@ -15,7 +15,6 @@ from cli_logs import motion, run_cli
 
 from esekf.errors import LogError
 from esekf.readers import read_log
-from esekf.readers.reference import Candidate, pick_truth, reference_reason
 from esekf.writers.ros2_log import Ros2McapWriter, stamp_fields
 
 ODOM = "nav_msgs/msg/Odometry"
@@ -177,6 +176,8 @@ def test_the_command_line_says_it_in_one_line(tmp_path: Path) -> None:
     ],
 )
 def test_which_names_and_frames_say_reference(topic: str, frames: tuple, plausible: bool) -> None:
+    from esekf.readers.reference import Candidate, pick_truth, reference_reason
+
     c = Candidate(topic, POSE, 100, frames)
     assert (reference_reason(c) is not None) == plausible
     pick = pick_truth([c])
