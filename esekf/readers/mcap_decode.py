@@ -119,19 +119,26 @@ def classify_schema(
 ) -> tuple[FieldMap | None, tuple[str, ...]]:
     """What a JSON or protobuf topic holds, from its schema (or its first message if schemaless)."""
     try:
-        if family == "json":
-            if schema is not None and schema.encoding == "jsonschema":
-                tree = _json_schema_tree(json.loads(schema.data))
-                return (_classify_tree(tree) if tree else None), ()
-            data = first_message()
-            if data is None:
-                return None, ()
-            tree = _json_value_tree(json.loads(data))
-            return (_classify_tree(tree) if tree else None), ("classified by its first message (no schema)",)
-        if family == "protobuf" and schema is not None:
-            return _classify_tree(_proto_tree(_proto_descriptor(schema)) or {}), ()
+        with quiet():
+            return _classify(family, schema, first_message)
     except Exception as e:
-        return None, (f"schema not understood: {e}",)
+        return None, (f"schema not understood: {_one_line(e)}",)
+
+
+def _classify(
+    family: str, schema: Schema | None, first_message: Callable[[], bytes | None]
+) -> tuple[FieldMap | None, tuple[str, ...]]:
+    if family == "json":
+        if schema is not None and schema.encoding == "jsonschema":
+            tree = _json_schema_tree(json.loads(schema.data))
+            return (_classify_tree(tree) if tree else None), ()
+        data = first_message()
+        if data is None:
+            return None, ()
+        tree = _json_value_tree(json.loads(data))
+        return (_classify_tree(tree) if tree else None), ("classified by its first message (no schema)",)
+    if family == "protobuf" and schema is not None:
+        return _classify_tree(_proto_tree(_proto_descriptor(schema)) or {}), ()
     return None, ()
 
 
