@@ -183,3 +183,18 @@ def test_which_names_and_frames_say_reference(topic: str, frames: tuple, plausib
     pick = pick_truth([c])
     assert (pick.chosen is c) == plausible
     assert (pick.notice is None) == plausible
+
+
+def test_mocap_beside_wheel_odometry_is_chosen_without_a_notice(tmp_path: Path) -> None:
+    path, m = _write(
+        tmp_path / "both.mcap",
+        {
+            "/odom": (ODOM, "odom", "base_link", np.tile([1.0, 0, 0, 0], (300, 1))),
+            "/mocap/pose": (POSE, "world", "", None),
+        },
+    )
+    log = read_log(path)
+    _imu_read(log, m)
+    assert log.notices == ()
+    np.testing.assert_allclose(log.truth.q_rb_wxyz, m.q_rb[::2], rtol=0, atol=1e-12)
+    assert log.provenance["truth"].startswith("/mocap/pose chosen")

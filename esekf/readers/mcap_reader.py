@@ -1,7 +1,8 @@
 """MCAP logs in: ROS 2 / ROS 1 / JSON / protobuf IMU messages to one :class:`ImuLog`.
 
-The IMU topic (and the magnetometer, ground-truth and ``/movement`` topics where present)
-is chosen by :mod:`esekf.readers.mcap_topics`; messages are located chunk by chunk through
+The IMU topic (and the magnetometer and ``/movement`` topics where present) is chosen by
+:mod:`esekf.readers.mcap_topics`, the ground truth (optional) by
+:mod:`esekf.readers.mcap_truth`; messages are located chunk by chunk through
 the file's indexes (:mod:`esekf.readers.mcap_records`), decoded with numpy where their
 layout is fixed (:mod:`esekf.readers.cdr_imu`) and through the official decoders
 otherwise (:mod:`esekf.readers.mcap_decode`). Messages are taken in file order, so a
