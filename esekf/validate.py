@@ -15,6 +15,7 @@ import numpy as np
 from esekf.errors import LogError
 
 __all__ = [
+    "MAG_UNIT_TESLA",
     "LogPolicy",
     "check_finite",
     "check_tesla",
@@ -193,6 +194,10 @@ def check_units(gyr, acc, mag, mag_new, t_ns, **where) -> None:
                     f"magnetometer magnitude is about {mag_norm:.3g}: looks like {unit}, "
                     "expected microtesla (Earth's field is 25-65 uT)", **where,
                 )
+
+
+# Provenance value (key "mag_unit") of logs whose magnetometer was read from tesla.
+MAG_UNIT_TESLA = "tesla (sensor_msgs/MagneticField), converted to microtesla"
 
 
 def check_tesla(field_t: np.ndarray, **where) -> None:

@@ -476,3 +476,19 @@ def test_all_zero_ground_truth_in_a_bag_is_left_out(tmp_path: Path) -> None:
     assert "orientations are not unit quaternions (all zero)" in log.notices[0]
     with pytest.raises(LogError, match="ground-truth orientation is not a unit quaternion"):
         read_bag(path, ReadOptions(truth_topic="/vicon/body"))
+
+
+def test_info_gives_one_diagnosis_of_the_magnetometer_unit(tmp_path: Path) -> None:
+    from cli_logs import run_cli
+
+    d = _data(300)
+    d["mag_t"] = d["mag_t"] * 1e4  # gauss in a field that is in tesla
+    folder = _write_bag(tmp_path / "run", 2, d, mcap=True)
+    (bare,) = folder.glob("*.mcap")
+    for path in (folder, bare):
+        r = run_cli(["info", path], cwd=tmp_path)
+        assert r.returncode == 1
+        (err,) = r.stderr.splitlines()
+        assert "looks like gauss" in err
+        (units,) = [ln for ln in r.stdout.splitlines() if ln.startswith("units")]
+        assert "looks like gauss" in units and "nanotesla" not in units, units

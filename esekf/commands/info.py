@@ -66,7 +66,7 @@ def describe(path: Path, fmt: str, log) -> dict:
     import numpy as np
 
     from esekf.errors import LogError
-    from esekf.validate import check_units
+    from esekf.validate import MAG_UNIT_TESLA, check_tesla, check_units
 
     d: dict = {"file": str(path), "format": fmt}
     if path.is_file():
@@ -116,6 +116,9 @@ def describe(path: Path, fmt: str, log) -> dict:
         except ValueError as e:
             d["mag"]["delay"] = {"not_estimated": str(e)}
     try:
+        if log.has_mag and (log.provenance or {}).get("mag_unit") == MAG_UNIT_TESLA:
+            # The readers' own diagnosis, on the field as the messages hold it.
+            check_tesla(log.mag_b[log.mag_new] * 1e-6)
         check_units(log.gyr_b, log.acc_b, log.mag_b, log.mag_new, t)
         units["check"] = "ok"
     except LogError as e:

@@ -33,7 +33,7 @@ from esekf.log import ImuLog, make_log
 from esekf.readers import ReadOptions
 from esekf.readers.align import align_mag
 from esekf.readers.reference import Candidate, TruthPick, content_doubt, ground_truth, not_used, pick_truth
-from esekf.validate import check_tesla, find_bad_stamps
+from esekf.validate import MAG_UNIT_TESLA, check_tesla, find_bad_stamps
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -200,6 +200,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
     }
     if mag is not None:
         provenance["mag_topic"] = mag.name
+        provenance["mag_unit"] = MAG_UNIT_TESLA
     if gt is not None and truth is not None:
         provenance["truth_topic"] = truth.name
     if why is not None:

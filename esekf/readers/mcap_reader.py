@@ -32,7 +32,7 @@ from esekf.readers.mcap_decode import FallbackDecoder
 from esekf.readers.mcap_records import McapFile
 from esekf.readers.mcap_topics import TopicInfo, choose_topics, list_topics
 from esekf.readers.mcap_truth import read_truth
-from esekf.validate import check_tesla, find_bad_stamps
+from esekf.validate import MAG_UNIT_TESLA, check_tesla, find_bad_stamps
 
 __all__ = ["TopicData", "read_mcap", "read_topic"]
 
@@ -448,6 +448,7 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
             used = np.count_nonzero(mag_new)
             rate = 1e9 / float(np.median(np.diff(tm))) if tm.size > 1 else float("nan")
             notes["mag_topic"] = choice.mag.describe() if choice.mag else mag.topic
+            notes["mag_unit"] = MAG_UNIT_TESLA
             notes["mag"] = (
                 f"{tm.size} samples (about {rate:.4g} Hz), tesla converted to microtesla; each IMU "
                 f"sample takes the latest one at or before its stamp ({used} used, "
