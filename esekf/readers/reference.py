@@ -137,7 +137,7 @@ class TruthPick:
 def not_used(topics: list[str], why: str) -> str:
     """The one-line notice for ground truth left out: what, why, and how to take it anyway."""
     take = topics[0] if len(topics) == 1 else "T"
-    return f"ground truth not read: {why}; replaying the IMU without it (--truth-topic {take} takes it)"
+    return f"ground truth not read: {why}; the IMU is read without it (--truth-topic {take} takes it)"
 
 
 def pick_truth(candidates: list[Candidate]) -> TruthPick:
