@@ -283,8 +283,11 @@ def test_missing_and_wrong_type_topics(tmp_path: Path) -> None:
 def test_truth_topic_choice(tmp_path: Path) -> None:
     d = _data(100)
     path = _write_bag(tmp_path / "g.bag", 1, d, truth_topics=("/gt/a", "/gt/b"))
-    with pytest.raises(LogError, match=r"several ground-truth topics: /gt/a .*, /gt/b .*or an empty name"):
-        read_bag(path)
+    log = read_bag(path)
+    assert log.truth is None and np.array_equal(log.t_ns, d["t"])
+    (notice,) = log.notices
+    assert "ground truth not read: 2 topics look like references" in notice
+    assert "/gt/a" in notice and "/gt/b" in notice and "--truth-topic" in notice
     assert read_bag(path, ReadOptions(truth_topic="")).truth is None
     assert read_bag(path, ReadOptions(truth_topic="/gt/b")).provenance["truth_topic"] == "/gt/b"
     assert read_bag(path, ReadOptions(truth_topic="", mag_topic="")).mag_b is None
@@ -386,3 +389,106 @@ def test_align_mag_against_a_loop() -> None:
 def test_align_mag_refuses_unsorted() -> None:
     with pytest.raises(LogError, match="sample 2: magnetometer timestamps go backwards"):
         align_mag(np.arange(10), np.array([1, 3, 2]), np.zeros((3, 3)))
+
+
+# -- the same data as a bag folder and as its bare .mcap ---------------------------------------
+
+@pytest.mark.parametrize("scale,diagnosis", [(1e4, "looks like gauss"), (1e6, "looks like microtesla")])
+def test_unit_check_of_the_magnetometer_is_the_same_for_folder_and_bare_mcap(
+    tmp_path: Path, scale: float, diagnosis: str
+) -> None:
+    from esekf.log import LogPolicy
+
+    d = _data(300)
+    d["mag_t"] = d["mag_t"] * scale  # gauss (or microtesla) stored in a field that is in tesla
+    folder = _write_bag(tmp_path / "run", 2, d, mcap=True)
+    (bare,) = folder.glob("*.mcap")
+    problems = set()
+    for path in (folder, bare):
+        with pytest.raises(LogError, match=diagnosis) as e:
+            read_log(path)
+        assert e.value.topic == "/imu/mag"
+        problems.add(e.value.problem)
+    assert len(problems) == 1
+    # --no-unit-check: both read, the same values (tesla * 1e6, whatever the tesla were).
+    lenient = ReadOptions(policy=LogPolicy(check_units=False))
+    a, b = read_log(folder, lenient), read_log(bare, lenient)
+    assert np.array_equal(a.t_ns, b.t_ns)
+    assert np.array_equal(a.mag_new, b.mag_new)
+    np.testing.assert_allclose(a.mag_b, b.mag_b, rtol=1e-15)
+    np.testing.assert_allclose(a.mag_b, _expected_mag(d)[0], rtol=1e-15)
+
+
+def test_imu_definition_without_covariances(tmp_path: Path) -> None:
+    # A converter that strips the covariances writes a shorter sensor_msgs/msg/Imu definition
+    # into the bag and messages serialized to it (here by rosbags' own serializer).
+    from rosbags.typesys import get_types_from_msg
+
+    imu = "sensor_msgs/msg/Imu"
+    text = ("std_msgs/Header header\ngeometry_msgs/Quaternion orientation\n"
+            "geometry_msgs/Vector3 angular_velocity\ngeometry_msgs/Vector3 linear_acceleration\n")
+    ts = get_typestore(Stores.EMPTY)
+    ts.register({k: v for k, v in STORES[2].fielddefs.items() if k != imu})
+    ts.register(get_types_from_msg(text, imu))
+    T = ts.types
+    d = _data(200)
+    with Writer2(tmp_path / "nc", version=9) as w:
+        c = w.add_connection("/imu", imu, typestore=ts)
+        assert "covariance" not in c.msgdef.data
+        for i in range(d["t"].size):
+            tn = int(d["t"][i])
+            g, a = d["gyr"][i], d["acc"][i]
+            stamp = T["builtin_interfaces/msg/Time"](sec=tn // 10**9, nanosec=tn % 10**9)
+            msg = T[imu](
+                header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="imu"),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+                angular_velocity=T["geometry_msgs/msg/Vector3"](x=g[0], y=g[1], z=g[2]),
+                linear_acceleration=T["geometry_msgs/msg/Vector3"](x=a[0], y=a[1], z=a[2]),
+            )
+            w.write(c, tn, bytes(ts.serialize_cdr(msg, imu)))
+    log = read_log(tmp_path / "nc")
+    assert np.array_equal(log.t_ns, d["t"])
+    assert np.array_equal(log.gyr_b, d["gyr"]) and np.array_equal(log.acc_b, d["acc"])
+
+
+@pytest.mark.parametrize("ros", [1, 2])
+def test_wheel_odometry_is_not_taken_as_ground_truth(tmp_path: Path, ros: int) -> None:
+    d = _data(200)
+    path = _write_bag(tmp_path / ("o.bag" if ros == 1 else "o"), ros, d, truth_type="nav_msgs/msg/Odometry",
+                      truth_topics=("/odom",))
+    log = read_bag(path)
+    assert np.array_equal(log.t_ns, d["t"]) and np.array_equal(log.gyr_b, d["gyr"])
+    assert log.truth is None
+    (notice,) = log.notices
+    assert notice.startswith("ground truth not read: /odom (nav_msgs/msg/Odometry)")
+    assert "--truth-topic /odom" in notice
+    named = read_bag(path, ReadOptions(truth_topic="/odom"))
+    assert named.truth is not None and named.notices == ()
+    np.testing.assert_allclose(named.truth.q_rb_wxyz, d["q"], rtol=0, atol=1e-15)
+
+
+def test_all_zero_ground_truth_in_a_bag_is_left_out(tmp_path: Path) -> None:
+    d = _data(200)
+    d["q"] = np.zeros_like(d["q"])
+    path = _write_bag(tmp_path / "z.bag", 1, d, truth_topics=("/vicon/body",))
+    log = read_bag(path)
+    assert log.truth is None and np.array_equal(log.acc_b, d["acc"])
+    assert "orientations are not unit quaternions (all zero)" in log.notices[0]
+    with pytest.raises(LogError, match="ground-truth orientation is not a unit quaternion"):
+        read_bag(path, ReadOptions(truth_topic="/vicon/body"))
+
+
+def test_info_gives_one_diagnosis_of_the_magnetometer_unit(tmp_path: Path) -> None:
+    from cli_logs import run_cli
+
+    d = _data(300)
+    d["mag_t"] = d["mag_t"] * 1e4  # gauss in a field that is in tesla
+    folder = _write_bag(tmp_path / "run", 2, d, mcap=True)
+    (bare,) = folder.glob("*.mcap")
+    for path in (folder, bare):
+        r = run_cli(["info", path], cwd=tmp_path)
+        assert r.returncode == 1
+        (err,) = r.stderr.splitlines()
+        assert "looks like gauss" in err
+        (units,) = [ln for ln in r.stdout.splitlines() if ln.startswith("units")]
+        assert "looks like gauss" in units and "nanotesla" not in units, units

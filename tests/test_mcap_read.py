@@ -165,7 +165,7 @@ def test_several_candidates_are_an_error_listing_them(tmp_path):
     assert len(log) == 100 and log.topic == "/imu/b"
 
 
-def test_ambiguous_truth_and_mag_are_errors_unless_chosen(tmp_path):
+def test_ambiguous_truth_is_left_out_with_a_notice_unless_chosen(tmp_path):
     t, gyr, acc = _motion()
     q = {"header": {"stamp": _stamp(int(t[0])), "frame_id": "w"}, "quaternion": {"w": 1.0}}
     qs = [(t[k], {**q, "header": {"stamp": _stamp(int(t[k])), "frame_id": "w"}}) for k in range(N)]
@@ -178,8 +178,11 @@ def test_ambiguous_truth_and_mag_are_errors_unless_chosen(tmp_path):
             "/gt2": ("geometry_msgs/msg/QuaternionStamped", qs),
         },
     )
-    with pytest.raises(LogError, match=r"2 ground-truth orientation topics: /gt1 .*; /gt2 .*truth_topic"):
-        read_log(path)
+    log = read_log(path)
+    assert log.truth is None and len(log) == N
+    (notice,) = log.notices
+    assert "ground truth not read: 2 topics look like references" in notice
+    assert "/gt1" in notice and "/gt2" in notice and "--truth-topic" in notice
     assert read_log(path, truth_topic="/gt2").truth is not None
     assert read_log(path, truth_topic="").truth is None
 
@@ -500,3 +503,25 @@ def _fields_of(layout, data: bytes) -> dict:
 
     res = decode_fixed(data, [0], [len(data)], layout, [p for p, c in layout.fields if c != "str"])
     return {p: v[0] for p, v in res.values.items()}
+
+
+def test_imu_schema_without_covariances_is_read(tmp_path):
+    # Some converters strip the covariance arrays from sensor_msgs/msg/Imu; the messages are
+    # then encoded to that shorter schema (here by mcap_ros2's own encoder).
+    text = "\n".join(line for line in schema_text(IMU).splitlines() if "_covariance" not in line)
+    assert "orientation_covariance" not in text and "angular_velocity" in text
+    t, gyr, acc = _motion()
+    path = tmp_path / "nocov.mcap"
+    with open(path, "wb") as f:
+        w = Ros2Writer(f)
+        schema = w.register_msgdef(IMU, text)
+        for k in range(N):
+            m = _imu_msg(t[k], gyr[k], acc[k])
+            del m["orientation_covariance"]
+            w.write_message("/imu", schema, m, log_time=int(t[k]))
+        w.finish()
+    log = read_log(path)
+    assert np.array_equal(log.t_ns, t)
+    assert np.array_equal(log.gyr_b, gyr) and np.array_equal(log.acc_b, acc)
+    assert "orientation" not in log.provenance
+    assert "no orientation_covariance" in log.provenance["imu_schema"]

@@ -66,7 +66,7 @@ def describe(path: Path, fmt: str, log) -> dict:
     import numpy as np
 
     from esekf.errors import LogError
-    from esekf.validate import check_units
+    from esekf.validate import MAG_UNIT_TESLA, check_tesla, check_units
 
     d: dict = {"file": str(path), "format": fmt}
     if path.is_file():
@@ -116,17 +116,24 @@ def describe(path: Path, fmt: str, log) -> dict:
         except ValueError as e:
             d["mag"]["delay"] = {"not_estimated": str(e)}
     try:
+        if log.has_mag and (log.provenance or {}).get("mag_unit") == MAG_UNIT_TESLA:
+            # The readers' own diagnosis, on the field as the messages hold it.
+            check_tesla(log.mag_b[log.mag_new] * 1e-6)
         check_units(log.gyr_b, log.acc_b, log.mag_b, log.mag_new, t)
         units["check"] = "ok"
     except LogError as e:
         units["check"] = e.problem
     d["units"] = units
+    why = (log.provenance or {}).get("truth")  # the reader's reason for its choice, where it chose
     if log.truth is not None:
         d["truth"] = {
             "frame_id": log.truth.frame_id,
             "samples": len(log.truth),
             "valid": int(np.count_nonzero(log.truth.valid)),
+            "why": why,
         }
+    elif why is not None:
+        d["truth"] = {"samples": 0, "why": why}
     if log.score_mask is not None:
         d["score_mask"] = {"samples": int(np.count_nonzero(log.score_mask))}
     d["provenance"] = dict(log.provenance or {})
@@ -145,9 +152,9 @@ def mcap_channels(path: Path) -> dict:
             h = r.get_header()
             out["profile"], out["library"] = h.profile, h.library
             s = r.get_summary()
-        except Exception as e:  # a damaged file: the reader's own check says what is wrong
+        except Exception:  # a damaged file: esekf's reader says what is wrong (in "index")
             out["summary"] = False
-            out["error"] = f"{type(e).__name__}: {e}"
+            out["damaged"] = True
             return out
     if s is None:
         out["summary"] = False
@@ -187,8 +194,8 @@ def format_info(d: dict) -> str:
                 if m["summary"]
                 else ", no summary: "
                 + (
-                    f"the file is damaged or cut off ({m['error']})"
-                    if "error" in m
+                    "the file is damaged or cut off"
+                    if m.get("damaged")
                     else "an unindexed file, read by a linear scan"
                 )
             )
@@ -238,7 +245,13 @@ def format_info(d: dict) -> str:
             lines.append(f"mag delay  not estimated: {dl['not_estimated']}")
     if "truth" in d:
         t = d["truth"]
-        lines.append(f"truth      {t['samples']} samples ({t['valid']} valid), frame {t['frame_id']}")
+        why = f": {t['why']}" if t.get("why") else ""
+        if t["samples"]:
+            lines.append(
+                f"truth      {t['samples']} samples ({t['valid']} valid), frame {t['frame_id']}{why}"
+            )
+        else:
+            lines.append(f"truth      none{why}")
     if "score_mask" in d:
         lines.append(f"scored     {d['score_mask']['samples']} samples in the movement mask")
     u = d["units"]
@@ -248,8 +261,11 @@ def format_info(d: dict) -> str:
         f"{u['acc_median_norm_m_s2']:.3f} m/s^2{mag}: {u['check']}"
     )
     for k, v in d["provenance"].items():
+        if k == "truth" and "truth" in d:
+            continue  # on the truth line
         lines.append(f"  {k}: {v}")
     for r in d["repairs"]:
         lines.append(f"lenient    {r}")
-    lines.append(f"check      {d['check']}")
+    # A failed check is printed once, as the error on stderr.
+    lines.append("check      ok" if d["check"] == "ok" else "check      failed: the error follows on stderr")
     return "\n".join(lines) + "\n"

@@ -1,7 +1,8 @@
 """MCAP logs in: ROS 2 / ROS 1 / JSON / protobuf IMU messages to one :class:`ImuLog`.
 
-The IMU topic (and the magnetometer, ground-truth and ``/movement`` topics where present)
-is chosen by :mod:`esekf.readers.mcap_topics`; messages are located chunk by chunk through
+The IMU topic (and the magnetometer and ``/movement`` topics where present) is chosen by
+:mod:`esekf.readers.mcap_topics`, the ground truth (optional) by
+:mod:`esekf.readers.mcap_truth`; messages are located chunk by chunk through
 the file's indexes (:mod:`esekf.readers.mcap_records`), decoded with numpy where their
 layout is fixed (:mod:`esekf.readers.cdr_imu`) and through the official decoders
 otherwise (:mod:`esekf.readers.mcap_decode`). Messages are taken in file order, so a
@@ -23,14 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from esekf.errors import LogError, Repair
-from esekf.log import GroundTruth, ImuLog, make_log
+from esekf.log import ImuLog, make_log
 from esekf.readers import ReadOptions
 from esekf.readers.align import align_mag
 from esekf.readers.cdr_imu import FixedLayout, decode_fixed, flatten_ros1, flatten_ros2
 from esekf.readers.mcap_decode import FallbackDecoder
 from esekf.readers.mcap_records import McapFile
 from esekf.readers.mcap_topics import TopicInfo, choose_topics, list_topics
-from esekf.validate import find_bad_stamps
+from esekf.readers.mcap_truth import read_truth
+from esekf.validate import MAG_UNIT_TESLA, check_tesla, find_bad_stamps
 
 __all__ = ["TopicData", "read_mcap", "read_topic"]
 
@@ -374,29 +376,6 @@ def _drop_bad(
     return t, values
 
 
-def _check_tesla(mag_t: np.ndarray, topic: str, path: str) -> None:
-    norms = np.linalg.norm(mag_t, axis=1)
-    norms = norms[np.isfinite(norms)]
-    if norms.size == 0:
-        return
-    med = float(np.median(norms))
-    if 1e-7 <= med <= 1e-2:
-        return
-    guess = ""
-    if 3.0 <= med <= 3e3:
-        guess = ": looks like microtesla"
-    elif 0.05 <= med < 3.0:
-        guess = ": looks like gauss"
-    elif med > 3e3:
-        guess = ": looks like nanotesla or milligauss"
-    raise LogError(
-        f"magnetic field magnitude is about {med:.3g}{guess}, but sensor_msgs/MagneticField is in "
-        "tesla (Earth's field is 25-65e-6 T)",
-        path=path,
-        topic=topic,
-    )
-
-
 def _latest(t_side: np.ndarray, t_imu: np.ndarray) -> np.ndarray:
     """Index of the latest side sample at or before each IMU time (-1: none yet)."""
     return np.searchsorted(t_side, t_imu, side="right") - 1
@@ -420,13 +399,24 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         notes["index"] = mf.index_note
         imu = read_topic(mf, choice.imu, src)
         mag = read_topic(mf, choice.mag, src) if choice.mag else None
-        truth = read_topic(mf, choice.truth, src) if choice.truth else None
+        truth = read_truth(
+            mf,
+            choice,
+            read_topic,
+            lambda d: _times(d, options, notes, src),
+            imu.times(options.stamp),
+            options.repair,
+            repairs,
+            src,
+        )
         movement = read_topic(mf, choice.movement, src) if choice.movement else None
 
     if len(imu) == 0:
         raise LogError("the topic has no messages", path=src, topic=imu.topic)
     t = _times(imu, options, notes, src)
     notes["imu_topic"] = choice.imu.describe()
+    if choice.imu.notes:
+        notes["imu_schema"] = "; ".join(choice.imu.notes)
     notes["imu_decoder"] = f"{imu.n_fast} messages by the numpy fixed-layout decoder, {imu.n_slow} by " + (
         ", ".join(sorted(imu.decoders - {"numpy fixed-layout"})) or "the official decoder"
     )
@@ -448,7 +438,8 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
     mag_b = mag_new = None
     if mag is not None and len(mag):
         raw = mag.columns["mag"]
-        _check_tesla(raw, mag.topic, src)
+        if options.policy.check_units:
+            check_tesla(raw, path=src, topic=mag.topic)
         tm, vm = _drop_bad(
             _times(mag, options, notes, src), raw, "magnetometer", mag.topic, src, options.repair, repairs
         )
@@ -457,29 +448,17 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
             used = np.count_nonzero(mag_new)
             rate = 1e9 / float(np.median(np.diff(tm))) if tm.size > 1 else float("nan")
             notes["mag_topic"] = choice.mag.describe() if choice.mag else mag.topic
+            notes["mag_unit"] = MAG_UNIT_TESLA
             notes["mag"] = (
                 f"{tm.size} samples (about {rate:.4g} Hz), tesla converted to microtesla; each IMU "
                 f"sample takes the latest one at or before its stamp ({used} used, "
                 f"{tm.size - used} superseded or after the last IMU sample)"
             )
 
-    gt = None
-    if truth is not None and len(truth):
-        tt, q = _drop_bad(
-            _times(truth, options, notes, src),
-            truth.columns["q_xyzw"],
-            "ground-truth",
-            truth.topic,
-            src,
-            options.repair,
-            repairs,
-            check_finite=False,
-        )
-        try:
-            gt = GroundTruth(tt, q[:, [3, 0, 1, 2]], truth.frame_ids[0] if truth.frame_ids else "reference")
-        except LogError as e:
-            raise e.located(path=src, topic=truth.topic) from None
-        notes["truth_topic"] = choice.truth.describe() if choice.truth else truth.topic
+    if truth.topic is not None:
+        notes["truth_topic"] = truth.topic.describe()
+    if truth.why:
+        notes["truth"] = truth.why
 
     mask = None
     if movement is not None and len(movement):
@@ -504,7 +483,7 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         mag_new=mag_new,
         repair=options.repair,
         policy=options.policy,
-        truth=gt,
+        truth=truth.truth,
         score_mask=mask,
         frame_id=frame,
         name=path.stem,
@@ -512,4 +491,6 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         topic=imu.topic,
         provenance=notes,
         repairs=tuple(repairs),
+        notices=(truth.notice,) if truth.notice else (),
     )
+
