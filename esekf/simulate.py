@@ -241,8 +241,7 @@ def simulate(cfg: SimConfig | None = None) -> Simulation:
         "source": "esekf.simulate",
         "provenance": {"generator": "esekf.simulate", "config": repr(cfg)},
     }
-    # a magnetometer in other units than uT is what the units check refuses by design
-    policy = LogPolicy(check_units=cfg.mag_unit == "uT")
+    policy = LogPolicy()
     if cfg.recorder_faults:
         rows, t_rec = _recorded(rng, t_ns, cfg)
         log = make_log(t_rec, gyr[rows], acc[rows], mag[rows], score_mask=moving[rows], repair=True,

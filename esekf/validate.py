@@ -23,6 +23,7 @@ __all__ = [
     "check_units",
     "find_bad_samples",
     "find_bad_stamps",
+    "guess_mag_unit",
     "gyro_tilt_residual",
 ]
 
@@ -151,7 +152,10 @@ def gyro_tilt_residual(
 
 
 def check_units(gyr, acc, mag, mag_new, t_ns, **where) -> None:
-    """Refuse magnitudes that betray a unit mix-up (g, deg/s, tesla or gauss)."""
+    """Refuse magnitudes that betray a unit mix-up of the gyro (deg/s) or accelerometer (g).
+
+    mag and mag_new are accepted for the callers' convenience and not checked (see the end).
+    """
     acc_norm = float(np.median(np.linalg.norm(acc, axis=1)))
     if 0.5 < acc_norm < 2.0:
         raise LogError(
@@ -178,22 +182,37 @@ def check_units(gyr, acc, mag, mag_new, t_ns, **where) -> None:
                 f"read as deg/s (median tilt mismatch {np.degrees(as_rad):.0f} deg as rad/s, "
                 f"{np.degrees(as_deg):.1f} deg as deg/s): looks like deg/s, expected rad/s", **where,
             )
-    if mag is not None:
-        m = mag if mag_new is None else mag[mag_new]
-        if m.size:
-            mag_norm = float(np.median(np.linalg.norm(m, axis=1)))
-            unit = None
-            if mag_norm < 1e-3:
-                unit = "tesla"
-            elif 0.05 < mag_norm < 3.0:
-                unit = "gauss"
-            elif mag_norm > 1e3:
-                unit = "nanotesla or milligauss"
-            if unit is not None:
-                raise LogError(
-                    f"magnetometer magnitude is about {mag_norm:.3g}: looks like {unit}, "
-                    "expected microtesla (Earth's field is 25-65 uT)", **where,
-                )
+    # The magnetometer is not checked here: the filter uses only the field's direction and
+    # its norm relative to a reference it learns, so any unit works; esekf.readers.read_log
+    # names the unit it assumes (guess_mag_unit) and converts the known ones to microtesla.
+
+
+# microtesla per unit of the magnetometers' usual units; "au" (normalised so that the
+# Earth's field is about 1) has no fixed size and is kept as it is
+MAG_UNITS_UT: dict[str, float | None] = {"uT": 1.0, "nT": 1e-3, "mG": 0.1, "G": 100.0, "T": 1e6, "au": None}
+MAG_UNIT_NAMES = {"uT": "microtesla", "nT": "nanotesla", "mG": "milligauss", "G": "gauss", "T": "tesla",
+                  "au": "normalised units"}
+
+
+def guess_mag_unit(mag: np.ndarray, mag_new: np.ndarray | None = None) -> tuple[str, float]:
+    """The unit a magnetometer most likely reports in, from its median field norm: (unit, median).
+
+    The Earth's field is 25-65 uT; an uncalibrated sensor adds a hard iron of up to a few
+    times that. So: below 1e-3 tesla, below 0.7 gauss, below 2 normalised units (about 1),
+    below 200 microtesla, below 5000 milligauss, above that nanotesla. The ranges meet where
+    two units overlap (a hard iron of 3x the field in gauss reads as normalised): --mag-unit
+    overrides the guess.
+    """
+    m = mag if mag_new is None else mag[np.asarray(mag_new, bool)]
+    norms = np.linalg.norm(m, axis=1)
+    norms = norms[np.isfinite(norms)]
+    if norms.size == 0:
+        return "uT", float("nan")
+    med = float(np.median(norms))
+    for unit, upper in (("T", 1e-3), ("G", 0.7), ("au", 2.0), ("uT", 200.0), ("mG", 5000.0)):
+        if med < upper:
+            return unit, med
+    return "nT", med
 
 
 # Provenance value (key "mag_unit") of logs whose magnetometer was read from tesla.

@@ -9,8 +9,8 @@ optionally the BROAD development trials. Every filter gets the same samples: the
 rate (it needs a fixed sample time). Scores are BROAD's metric (esekf.metrics): 9D total
 error with the absolute heading, 6D inclination; ratios below 1 mean esekf is better.
 
-The "units" column says whether esekf's units check would refuse the log as it stands
-(``--no-unit-check`` then runs it; the figures are from that run).
+The "magnetometer unit" column is the unit esekf's reader would assume from the field's
+norm (it converts known units to microtesla; the filter itself needs only the direction).
 
     python scripts/bench_sensors.py [--seeds 3] [--duration 120] [--broad-trials 19]
                                     [--sensors a,b] [--config FILE.toml] [--calibrate] [--json OUT]
@@ -32,21 +32,18 @@ import peers
 
 from esekf.calibrate import calibrate
 from esekf.config import FilterConfig, load_config
-from esekf.errors import LogError
 from esekf.log import ImuLog
 from esekf.metrics import score
 from esekf.run import run_filter
 from esekf.sensor import SensorCalibration
 from esekf.sim_sensors import SENSORS, simulate_sensor
-from esekf.validate import check_units
+from esekf.validate import guess_mag_unit
 
 
 def units_verdict(log: ImuLog) -> str:
-    try:
-        check_units(log.gyr_b, log.acc_b, log.mag_b, log.mag_new, log.t_ns)
-    except LogError as e:
-        return f"refused ({e.args[0].split(':')[0]})"
-    return "ok"
+    """The magnetometer unit read_log would assume for the log (and convert from)."""
+    unit, med = guess_mag_unit(log.mag_b, log.mag_new)
+    return f"{unit} (median {med:.3g})"
 
 
 def one_log(log: ImuLog, config: FilterConfig, sensor: SensorCalibration | None = None) -> dict[str, float]:
@@ -120,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     def mean(logs: list[dict], k: str) -> float:
         return float(np.mean([d[k] for d in logs]))
 
-    print("| sensor | logs | units check | esekf 9D | vqf 9D | ratio "
+    print("| sensor | logs | magnetometer unit | esekf 9D | vqf 9D | ratio "
           "| esekf 6D incl. | vqf 6D incl. | ratio |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name, r in rows.items():

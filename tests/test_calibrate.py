@@ -165,3 +165,16 @@ def test_calibrate_then_replay_with_the_profile_fixes_an_uncalibrated_magnetomet
     # uncalibrated, the field's direction is off by tens of degrees (see the first test)
     e_raw, e_cal = _total_error(raw.stdout), _total_error(cal.stdout)
     assert e_cal < 5.0 and e_raw > 3 * e_cal, (e_raw, e_cal)
+
+
+def test_info_suggests_calibrate_for_an_uncalibrated_magnetometer_only(tmp_path):
+    bad = _write_csv(simulate(CONSUMER), tmp_path / "bad.csv")
+    good = _write_csv(simulate(replace(CONSUMER, mag_hard_iron_ut=(0.0, 0.0, 0.0),
+                                       mag_soft_iron=(0.0,) * 6)), tmp_path / "good.csv")
+    p = run_cli(["info", bad], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    line = next(x for x in p.stdout.splitlines() if x.startswith("mag cal"))
+    assert "looks uncalibrated" in line and "esekf calibrate" in line
+    p = run_cli(["info", good], cwd=tmp_path)
+    line = next(x for x in p.stdout.splitlines() if x.startswith("mag cal"))
+    assert "looks calibrated" in line, line

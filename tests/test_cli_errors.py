@@ -7,6 +7,7 @@ a few run the real command in a subprocess to check the process exit code as wel
 
 from __future__ import annotations
 
+import re
 import socket
 
 import numpy as np
@@ -83,11 +84,26 @@ def test_implausible_units(tmp_path, capsys, m):
     _fails(capsys, ["replay", deg], "deg.csv", "deg/s")
     g = write_csv(tmp_path / "g.csv", m, acc=m.acc / 9.81)
     _fails(capsys, ["replay", g], "g.csv", "units of g")
-    mat = tmp_path / "tesla.mat"
+
+
+@pytest.mark.parametrize(("scale", "unit"), [(1e-6, "tesla"), (0.01, "gauss"), (10.0, "milligauss")])
+def test_a_magnetometer_in_another_unit_is_named_and_read(tmp_path, capsys, m, scale, unit):
+    """Not refused: the reader says which unit it assumed, and the filter gives what it gives
+    on the same field in microtesla."""
     from dataclasses import replace
 
-    write_broad_mat(mat, replace(m, mag=m.mag * 1e-6))
-    _fails(capsys, ["evaluate", mat], "tesla.mat", "tesla")
+    ut = tmp_path / "ut.mat"
+    other = tmp_path / f"{unit}.mat"
+    write_broad_mat(ut, m)
+    write_broad_mat(other, replace(m, mag=m.mag * scale))
+    out_ut, _ = _fails(capsys, ["evaluate", ut], code=0)
+    out, _ = _fails(capsys, ["evaluate", other], f"looks like {unit}", "--mag-unit overrides", code=0)
+
+    def figures(text: str) -> list[str]:
+        return re.findall(r"\d+\.\d+", text)
+
+    assert figures(out) == figures(out_ut)
+    _fails(capsys, ["evaluate", other, "--mag-unit", "uT"], "read as microtesla (--mag-unit)", code=0)
 
 
 def test_not_a_broad_trial(tmp_path, capsys):

@@ -26,3 +26,42 @@ def test_the_same_field_in_another_unit_gives_the_same_attitude(unit):
     angle = np.degrees(quatlib.angle_between(ref.q_wb, other.q_wb))
     assert angle.max() < 1e-6
     np.testing.assert_array_equal(ref.flags, other.flags)
+
+
+@pytest.mark.parametrize(
+    ("unit", "norm"), [("T", 48e-6), ("G", 0.48), ("au", 1.0), ("uT", 48.0), ("mG", 480.0), ("nT", 48e3)]
+)
+def test_the_unit_guess_from_the_earths_field(unit, norm):
+    from esekf.validate import guess_mag_unit
+
+    rng = np.random.default_rng(0)
+    v = rng.standard_normal((500, 3))
+    mag = norm * v / np.linalg.norm(v, axis=1, keepdims=True)
+    assert guess_mag_unit(mag)[0] == unit
+
+
+def _write_csv(path, log):
+    data = np.hstack([log.gyr_b, log.acc_b, log.mag_b])
+    with open(path, "w") as f:
+        f.write("t_ns,gx,gy,gz,ax,ay,az,mx,my,mz\n")
+        for t, row in zip(log.t_ns.tolist(), data.tolist(), strict=True):
+            f.write(f"{t}," + ",".join(repr(v) for v in row) + "\n")
+    return path
+
+
+@pytest.mark.parametrize(("unit", "to_ut"), [("G", 100.0), ("au", 1.0), ("nT", 1e-3)])
+def test_read_log_names_the_unit_it_assumed_and_converts_known_ones(tmp_path, unit, to_ut):
+    from esekf.readers import read_log
+
+    sim = simulate(replace(SIM, mag_unit=unit, duration_s=5.0))
+    path = _write_csv(tmp_path / "m.csv", sim.log)
+    log = read_log(path)
+    np.testing.assert_allclose(log.mag_b, sim.log.mag_b * to_ut, rtol=1e-12)
+    assert any("looks like" in n and "--mag-unit overrides" in n for n in log.notices), log.notices
+    # an explicit unit wins over the guess
+    forced = read_log(path, mag_unit="uT")
+    np.testing.assert_allclose(forced.mag_b, sim.log.mag_b, rtol=1e-12)
+    assert any("read as microtesla (--mag-unit)" in n for n in forced.notices)
+    # a log in microtesla is read as it is, without a notice
+    plain = read_log(_write_csv(tmp_path / "ut.csv", simulate(replace(SIM, duration_s=5.0)).log))
+    assert plain.notices == ()

@@ -96,7 +96,14 @@ def add_read_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--no-unit-check",
         action="store_true",
-        help="skip the plausibility check of the units (deg/s gyro, g accelerometer, tesla ...)",
+        help="skip the plausibility check of the units (deg/s gyro, g accelerometer) and take the "
+        "magnetometer as it is",
+    )
+    g.add_argument(
+        "--mag-unit",
+        choices=("uT", "nT", "mG", "G", "T", "au"),
+        help="the magnetometer's unit (default: guessed from the field's norm, and said); au: "
+        "normalised, kept as it is",
     )
 
 
@@ -116,6 +123,7 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
         stamp=args.stamp,
         repair=args.repair,
         policy=policy,
+        mag_unit=args.mag_unit,
     )
 
 

@@ -62,6 +62,32 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def mag_calibration(mag, path: str) -> dict:
+    """Whether the magnetometer looks calibrated, from an ellipsoid fit (esekf.calibrate)."""
+    import numpy as np
+
+    from esekf.calibrate import fit_magnetometer
+
+    fit = fit_magnetometer(mag)
+    out = {"fit": fit.kind, "coverage": fit.coverage}
+    if fit.kind == "none":
+        out["verdict"] = f"not judged: {fit.note}"
+        return out
+    hard = float(np.linalg.norm(fit.hard_iron) / fit.radius)
+    soft = float(np.abs(fit.soft_iron - np.eye(3)).max()) if fit.kind == "ellipsoid" else 0.0
+    out |= {"hard_iron_of_field": hard, "soft_iron_max_dev": soft}
+    # a few percent is what a calibrated sensor's noise and a lab's field leave
+    if hard > 0.05 or soft > 0.03:
+        out["verdict"] = (
+            f"looks uncalibrated (hard iron {100 * hard:.0f} % of the field, soft iron up to "
+            f"{100 * soft:.0f} %): esekf calibrate {path} --out sensor.toml, then --config sensor.toml"
+        )
+    else:
+        out["verdict"] = (f"looks calibrated (hard iron {100 * hard:.1f} % of the field, "
+                          f"{fit.kind} fit, {100 * fit.coverage:.0f} % of directions)")
+    return out
+
+
 def describe(path: Path, fmt: str, log) -> dict:
     import numpy as np
 
@@ -115,6 +141,7 @@ def describe(path: Path, fmt: str, log) -> dict:
             }
         except ValueError as e:
             d["mag"]["delay"] = {"not_estimated": str(e)}
+        d["mag"]["calibration"] = mag_calibration(m, str(path))
     try:
         if log.has_mag and (log.provenance or {}).get("mag_unit") == MAG_UNIT_TESLA:
             # The readers' own diagnosis, on the field as the messages hold it.
@@ -243,6 +270,7 @@ def format_info(d: dict) -> str:
             )
         else:
             lines.append(f"mag delay  not estimated: {dl['not_estimated']}")
+        lines.append(f"mag cal    {d['mag']['calibration']['verdict']}")
     if "truth" in d:
         t = d["truth"]
         why = f": {t['why']}" if t.get("why") else ""

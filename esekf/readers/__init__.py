@@ -27,6 +27,10 @@ class ReadOptions:
     ``ImuLog.notices``); "" means do not read ground truth; a name always wins.
     stamp: "header" (the message's header.stamp) or "log" (the recorder's log time).
     repair: drop NaN/inf samples and bad timestamps instead of refusing them (reported).
+    mag_unit: what the magnetometer's numbers are in; known units are converted to
+    microtesla, normalised ones ("au") kept (the filter needs only the field's direction and
+    relative norm). None guesses it (esekf.validate.guess_mag_unit) unless the units check
+    is off, which takes the numbers as microtesla.
     """
 
     imu_topic: str | None = None
@@ -35,6 +39,9 @@ class ReadOptions:
     stamp: str = "header"
     repair: bool = False
     policy: LogPolicy = field(default_factory=LogPolicy)
+    # the magnetometer's unit (a key of esekf.validate.MAG_UNITS_UT); None: guessed from the
+    # field's norm and said in ImuLog.notices
+    mag_unit: str | None = None
 
 
 def detect_format(path: Path) -> str:
@@ -80,6 +87,48 @@ def read_log(path: str | Path, options: ReadOptions | None = None, **kw) -> ImuL
     options = replace(options or ReadOptions(), **kw)
     path = Path(path)
     fmt = detect_format(path)
+    return _mag_in_microtesla(_read(path, fmt, options), options)
+
+
+def _mag_in_microtesla(log: ImuLog, options: ReadOptions) -> ImuLog:
+    """The log with its magnetometer in microtesla where its unit is known (see ReadOptions)."""
+    from dataclasses import replace
+
+    from esekf.validate import MAG_UNIT_NAMES, MAG_UNIT_TESLA, MAG_UNITS_UT, guess_mag_unit
+
+    if not log.has_mag:
+        return log
+    prov = dict(log.provenance or {})
+    from_tesla = prov.get("mag_unit") == MAG_UNIT_TESLA  # a ROS reader converted it already
+    if options.mag_unit is not None:
+        if options.mag_unit not in MAG_UNITS_UT:
+            known = ", ".join(MAG_UNITS_UT)
+            raise LogError(f"unknown magnetometer unit {options.mag_unit!r}; known: {known}")
+        unit, said = options.mag_unit, f"read as {MAG_UNIT_NAMES[options.mag_unit]} (--mag-unit)"
+    elif from_tesla or not options.policy.check_units:
+        return log
+    else:
+        unit, med = guess_mag_unit(log.mag_b, log.mag_new)
+        if unit == "uT":
+            return log
+        said = (f"magnetometer: a median field norm of {med:.3g} looks like {MAG_UNIT_NAMES[unit]}; "
+                "read as such (--mag-unit overrides)")
+    per_ut = MAG_UNITS_UT[unit]
+    if per_ut is None:
+        scale = 1e-6 if from_tesla else 1.0  # undo the reader's tesla -> microtesla
+        said += "; kept as is: the filter uses only the field's direction and relative norm"
+        prov["mag_unit"] = "normalised (au)"
+    else:
+        scale = per_ut / 1e6 if from_tesla else per_ut
+        if unit != "uT":
+            said += ", converted to microtesla"
+        prov["mag_unit"] = f"{MAG_UNIT_NAMES[unit]}, converted to microtesla"
+    if options.mag_unit is not None:
+        said = f"magnetometer {said}"
+    return replace(log, mag_b=log.mag_b * scale, provenance=prov, notices=(*log.notices, said))
+
+
+def _read(path: Path, fmt: str, options: ReadOptions) -> ImuLog:
     try:
         if fmt == "mcap":
             from esekf.readers.mcap_reader import read_mcap

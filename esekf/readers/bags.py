@@ -160,7 +160,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
     mag_b = mag_new = None
     if mag is not None:
         t_mag = stamps(mag)
-        if options.policy.check_units:
+        if options.policy.check_units and options.mag_unit is None:
             check_tesla(decoded[mag.name][1][:, 0:3], path=src, topic=mag.name)
         m_ut = decoded[mag.name][1][:, 0:3] * 1e6  # tesla -> microtesla
         t_mag, m_ut = _clean_mag(t_mag, m_ut, options.repair, repairs, src, mag.name)

@@ -438,7 +438,7 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
     mag_b = mag_new = None
     if mag is not None and len(mag):
         raw = mag.columns["mag"]
-        if options.policy.check_units:
+        if options.policy.check_units and options.mag_unit is None:
             check_tesla(raw, path=src, topic=mag.topic)
         tm, vm = _drop_bad(
             _times(mag, options, notes, src), raw, "magnetometer", mag.topic, src, options.repair, repairs
