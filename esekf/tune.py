@@ -6,16 +6,21 @@ BROAD metric. Cross-validation across logs reports how a configuration chosen on
 does on the others: with F folds, F studies each tune on the logs outside one fold and
 score the best on that fold; a final study on all logs gives the configuration written out.
 
-Many workers (processes, or machines) share one study through an optuna storage URL
-(SQLite for one machine, an RDB such as PostgreSQL for many); each worker asks for trials
-until the study holds the requested number.
+Many workers (processes, or machines) share one study through an optuna storage (see
+:mod:`esekf.tune_storage`: a journal file or SQLite for one machine, PostgreSQL for many);
+each worker asks for trials until the study holds the requested number. An interrupted
+worker marks the trials it had asked for as failed, so that a resumed study holds no
+trial that stays "running" for ever.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import signal
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -156,15 +161,16 @@ class _Search:
 
 
 def _study(storage, name: str, seed: int):
+    """(study, whether this call created it): workers that open a new study at the same
+    moment all get it, and exactly one of them is told it made it."""
     import optuna
 
-    return optuna.create_study(
-        storage=storage,
-        study_name=name,
-        direction="minimize",
-        load_if_exists=True,
-        sampler=optuna.samplers.TPESampler(seed=seed, multivariate=True),
-    )
+    sampler = optuna.samplers.TPESampler(seed=seed, multivariate=True)
+    try:
+        study = optuna.create_study(storage=storage, study_name=name, direction="minimize", sampler=sampler)
+        return study, True
+    except optuna.exceptions.DuplicatedStudyError:
+        return optuna.load_study(storage=storage, study_name=name, sampler=sampler), False
 
 
 def _run_study(study, search: _Search, progress, label: str, at_least_one: bool = False) -> None:
@@ -182,50 +188,109 @@ def _run_study(study, search: _Search, progress, label: str, at_least_one: bool 
     while (n := done()) < n_trials or first:
         k = max(1, min(search.batch, n_trials - n))
         first = False
-        trials = [study.ask() for _ in range(k)]
-        configs = [
-            _config_from(search.base, {name: r.suggest(t, name) for name, r in search.space.items()})
-            for t in trials
-        ]
-        values = search.evaluate(configs).mean(axis=1)
-        for t, v in zip(trials, values, strict=True):
-            t.set_user_attr("worker_pid", os.getpid())
-            study.tell(
-                t, float(v) if np.isfinite(v) else float("inf"), state=optuna.trial.TrialState.COMPLETE
-            )
+        trials = []
+        told = 0
+        try:
+            for _ in range(k):
+                trials.append(study.ask())
+            configs = [
+                _config_from(search.base, {name: r.suggest(t, name) for name, r in search.space.items()})
+                for t in trials
+            ]
+            values = search.evaluate(configs).mean(axis=1)
+            for t, v in zip(trials, values, strict=True):
+                t.set_user_attr("worker_pid", os.getpid())
+                study.tell(
+                    t, float(v) if np.isfinite(v) else float("inf"), state=optuna.trial.TrialState.COMPLETE
+                )
+                told += 1
+        except BaseException:  # interrupted (Ctrl-C, a stopped worker) or failed
+            for t in trials[told:]:
+                with contextlib.suppress(Exception):
+                    study.tell(t, state=optuna.trial.TrialState.FAIL)
+            raise
         if progress is not None:
-            progress(min(done(), n_trials), n_trials, f"{label} best {study.best_value:.3f}")
+            progress(min(done(), n_trials), n_trials, label)
+
+
+def _stop(*_: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _worker(storage: str, study_name: str, search: _Search, seed: int) -> None:
-    """Entry point of a worker process: join the study and help fill it."""
+    """Entry point of a worker process: join the study and help fill it.
+
+    It starts with Ctrl-C ignored (see _optimize); the parent stops it with SIGTERM, which
+    ends the current batch as an interrupt would, quietly.
+    """
     import optuna
 
+    from esekf.tune_storage import open_storage
+
+    signal.signal(signal.SIGTERM, _stop)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    _run_study(_study(storage, study_name, seed), search, None, "", at_least_one=True)
+    try:
+        study, _ = _study(open_storage(storage), study_name, seed)
+        _run_study(study, search, None, "", at_least_one=True)
+    except KeyboardInterrupt:
+        raise SystemExit(130) from None
 
 
-def _optimize(search: _Search, storage, name: str, jobs: int, seed: int, progress, label: str):
-    """One study (possibly shared with other workers); returns (best config, study)."""
-    study = _study(storage, name, seed)
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored meanwhile (processes started now inherit it); only the main thread
+    may change signal handlers, elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+_STOP_WAIT_S = 10.0  # how long stopped workers get to mark their trials failed
+
+
+def _optimize(search: _Search, storage, url, name: str, jobs: int, seed: int, progress, label: str):
+    """One study (possibly shared with other workers); returns (best config, study).
+
+    storage: the opened storage; url: what worker processes open (they cannot share it).
+    """
+    study, created = _study(storage, name, seed)
     base, space = search.base, search.space
-    # start from the given configuration, so the search can only improve on it
-    if not study.get_trials(deepcopy=False):
+    # start from the given configuration, so the search can only improve on it (only the
+    # worker that created the study: simultaneous workers would each enqueue it)
+    if created:
         study.enqueue_trial({k: getattr(base, k) for k in space if _in_range(space[k], getattr(base, k))})
     procs = []
     if jobs > 1:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
-        for j in range(jobs - 1):
-            pr = ctx.Process(target=_worker, args=(storage, name, search, seed + 1 + j))
-            pr.start()
-            procs.append(pr)
+        # Workers inherit Ctrl-C ignored, so that the terminal's SIGINT (sent to the whole
+        # process group) reaches only this process, which stops them in order: no worker
+        # prints its own traceback, and none is left running when only this one was signalled.
+        with _sigint_ignored():
+            for j in range(jobs - 1):
+                pr = ctx.Process(target=_worker, args=(url, name, search, seed + 1 + j))
+                pr.start()
+                procs.append(pr)
     try:
         _run_study(study, search, progress, label)
-    finally:
         for pr in procs:
             pr.join()
+    except BaseException:
+        for pr in procs:
+            pr.terminate()
+        deadline = time.monotonic() + _STOP_WAIT_S
+        for pr in procs:
+            pr.join(max(0.0, deadline - time.monotonic()))
+            if pr.is_alive():
+                pr.kill()
+                pr.join()
+        raise
     for pr in procs:
         if pr.exitcode != 0:
             raise RuntimeError(f"a tuning worker failed (exit code {pr.exitcode})")
@@ -257,10 +322,13 @@ def tune(
     """Tune over ``logs`` (each with ground truth). See the module docstring.
 
     folds: cross-validation folds across logs (default: min(5, number of logs) when there
-    are at least 2 logs, else none). storage: an optuna storage URL (default: a temporary
-    SQLite file when jobs > 1, else in memory). study_name: default "esekf-<objective>".
+    are at least 2 logs, else none). storage: where the study lives, as
+    :func:`esekf.tune_storage.open_storage` reads it (default: a temporary journal file when
+    jobs > 1, else in memory). study_name: default "esekf-<objective>".
     """
     import optuna
+
+    from esekf.tune_storage import open_storage
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     start = time.perf_counter()
@@ -287,16 +355,18 @@ def tune(
     tmp = None
     if storage is None and jobs > 1:
         tmp = tempfile.TemporaryDirectory(prefix="esekf-tune-")
-        storage = f"sqlite:///{Path(tmp.name) / 'study.db'}"
+        storage = str(Path(tmp.name) / "study.log")
     name = study_name or f"esekf-{objective}{'-6d' if six_d else ''}"
     search = _Search(logs, truths, space, base, objective, six_d, n_trials, batch)
     try:
+        opened = open_storage(storage)
         fold_results = []
         log_names = [log.name for log in logs]
         for f, held in enumerate(make_folds(log_names, folds) if folds else []):
             train = [i for i in range(len(logs)) if i not in held]
             cfg, study = _optimize(
                 search.subset(train),
+                opened,
                 storage,
                 f"{name}-fold{f}",
                 jobs,
@@ -308,7 +378,9 @@ def tune(
             fold_results.append(
                 FoldResult(tuple(log_names[i] for i in held), float(study.best_value), held_value, cfg)
             )
-        cfg, study = _optimize(search, storage, name, jobs, seed, progress, "all logs")
+        cfg, study = _optimize(
+            search, opened, storage, name, jobs, seed, progress, "final study" if folds else "study"
+        )
         per = search.evaluate([cfg, base])
         history = tuple(
             t.value

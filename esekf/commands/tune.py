@@ -30,15 +30,24 @@ logs, cross-validation reports how a configuration tuned on some logs does on th
 --out, the TOML `replay --config` reads, with a plot of the objective over the trials and
 of the parameters' importance.
 
-Scale: --jobs N runs N worker processes on this machine; machines share one study through
-an RDB storage URL (--storage postgresql://user:pw@host/db, the same --study on each;
-optuna's documented way). Without --storage the study lives in memory (or, with --jobs,
-in a temporary SQLite file); --storage sqlite:///study.db keeps it, and a rerun resumes.
+Scale: --jobs N runs N worker processes on this machine. Workers started independently
+(other terminals, a batch system, other machines) share one study when each is given the
+same --storage and --study; start as many as you like, at the same time, on a new study:
+  --storage study.log        a journal file (or study.journal, journal:PATH): optuna's
+                             storage made for many processes on one machine or on a shared
+                             file system (NFS); the first choice on one machine
+  --storage sqlite:///s.db   SQLite, one machine (the schema of a new file is created under
+                             a lock on s.db.lock, so simultaneous workers do not collide)
+  --storage postgresql://user:pw@host/db   many machines (needs psycopg2-binary); the
+                             schema of a new database is created under a server-side lock
+Without --storage the study lives in memory (with --jobs, in a temporary journal file);
+with a storage the study is kept, and a rerun resumes it.
 """
 EPILOG = """\
 examples:
   esekf tune trials/*.mat --trials 200 --out best.toml
-  esekf tune trials/*.mat --objective combined --jobs 2 --storage sqlite:///tune.db
+  esekf tune trials/*.mat --objective combined --jobs 2 --storage tune.log
+  esekf tune trials/*.mat --storage postgresql://me:pw@db.lan/tune --study broad   (each machine)
   esekf tune log.mcap --params acc_noise,mag_noise --folds 0 --out best.toml
 """
 
@@ -65,7 +74,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--storage",
         metavar="URL",
-        help="optuna storage URL shared by workers (sqlite:///f.db, postgresql://...)",
+        help="where the study lives, shared by workers: study.log (journal file), "
+        "sqlite:///study.db, postgresql://user:pw@host/db (see above)",
     )
     g.add_argument("--study", metavar="NAME", help="study name in the storage (default: esekf-<objective>)")
     g.add_argument(
@@ -83,7 +93,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from esekf.progress import Progress
     from esekf.tune import plot, tune
 
     if args.out and not args.out.endswith(".toml"):
@@ -91,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     base = effective_config(args)
     logs = [read_one(path, args) for path in args.logs]
     params = [s.strip() for s in args.params.split(",") if s.strip()] if args.params else None
-    with Progress("tune", enabled=not args.quiet) as bar:
+    with _PhaseBars(enabled=not args.quiet) as bars:
         try:
             res = tune(
                 logs,
@@ -106,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
                 jobs=args.jobs,
                 batch=args.batch,
                 seed=args.seed,
-                progress=lambda done, total, _label: bar(done, total),
+                progress=bars,
             )
         except ValueError as e:
             raise BadInput(str(e)) from None
@@ -142,3 +151,31 @@ def run(args: argparse.Namespace) -> int:
     if res.value > res.baseline:
         warn("no trial beat the starting configuration")
     return 0
+
+
+class _PhaseBars:
+    """One progress bar per study ("tune fold 2/3", "tune final study"): each starts at 0 %
+    with its own estimate of the time left, and says which study it is."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.bar = None
+        self.phase: str | None = None
+
+    def __call__(self, done: int, total: int, phase: str) -> None:
+        from esekf.progress import Progress
+
+        if phase != self.phase:
+            self.close()
+            self.bar, self.phase = Progress(f"tune {phase}", enabled=self.enabled), phase
+        self.bar(done, total)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+    def __enter__(self) -> _PhaseBars:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
