@@ -17,6 +17,8 @@ Three kinds, by what ``--storage`` names:
 from __future__ import annotations
 
 import contextlib
+import importlib.util
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -37,15 +39,10 @@ def journal_path(storage: str) -> str | None:
 
 
 def describe(storage: str) -> str:
-    """``storage`` as it may be printed: an RDB URL without its password."""
-    if journal_path(storage) is not None or "://" not in storage:
+    """``storage`` as it may be printed: as the user wrote it, less an RDB URL's password."""
+    if journal_path(storage) is not None:
         return storage
-    try:
-        import sqlalchemy
-
-        return sqlalchemy.engine.make_url(storage).render_as_string(hide_password=True)
-    except Exception:  # not a URL sqlalchemy can parse: nothing to hide
-        return storage
+    return re.sub(r"^([\w+.-]+://[^:/@?]*):[^@/]*@", r"\1:***@", storage)
 
 
 def open_storage(storage: str | None):
@@ -90,9 +87,22 @@ def _rdb(storage: str):
     shown = describe(storage)
     try:
         url = sqlalchemy.engine.make_url(storage)
-    except sqlalchemy.exc.ArgumentError:
-        raise ValueError(f"--storage {storage}: not a database URL") from None
+        url.get_dialect()
+    except sqlalchemy.exc.NoSuchModuleError:
+        raise ValueError(f"--storage {shown}: unknown kind of database {url.drivername!r}") from None
+    except (sqlalchemy.exc.ArgumentError, ValueError):  # ValueError: a port that is not a number
+        raise ValueError(
+            f"--storage {shown}: not a database URL (kind://user:pw@host:port/database)"
+        ) from None
     backend = url.get_backend_name()
+    if url.drivername == "postgresql":
+        # SQLAlchemy's default driver changed (psycopg2 up to 2.0, psycopg 3 from 2.1): take
+        # whichever is installed, so that a plain postgresql:// URL works with either.
+        for driver in ("psycopg", "psycopg2"):
+            if importlib.util.find_spec(driver) is not None:
+                storage = url.set(drivername=f"postgresql+{driver}").render_as_string(hide_password=False)
+                url = sqlalchemy.engine.make_url(storage)
+                break
     engine_kwargs: dict = {}
     if backend == "sqlite":
         # Workers wait for each other's writes instead of failing with "database is locked".
@@ -103,7 +113,7 @@ def _rdb(storage: str):
     except ImportError:
         raise ValueError(
             f"--storage {shown}: the Python driver for {backend} is not installed"
-            + (" (pip install psycopg2-binary)" if backend == "postgresql" else "")
+            + (" (pip install esekf[postgres])" if backend == "postgresql" else "")
         ) from None
     except sqlalchemy.exc.SQLAlchemyError as e:
         first = str(getattr(e, "orig", None) or e).strip().splitlines()

@@ -38,7 +38,7 @@ same --storage and --study; start as many as you like, at the same time, on a ne
                              file system (NFS); the first choice on one machine
   --storage sqlite:///s.db   SQLite, one machine (the schema of a new file is created under
                              a lock on s.db.lock, so simultaneous workers do not collide)
-  --storage postgresql://user:pw@host/db   many machines (needs psycopg2-binary); the
+  --storage postgresql://user:pw@host/db   many machines (pip install esekf[postgres]); the
                              schema of a new database is created under a server-side lock
 Without --storage the study lives in memory (with --jobs, in a temporary journal file);
 with a storage the study is kept, and a rerun resumes it.
