@@ -185,32 +185,62 @@ def _run_study(study, search: _Search, progress, label: str, at_least_one: bool 
     done = lambda: sum(t.state.is_finished() for t in study.get_trials(deepcopy=False))  # noqa: E731
     n_trials = search.n_trials
     first = at_least_one
-    while (n := done()) < n_trials or first:
+    # Interrupts land only while the filter runs: one inside a storage call could leave the
+    # storage's locks (a database connection pool, a journal's lock file) held, and the
+    # trials just made could not be marked failed.
+    while True:
+        with _interrupts_deferred():
+            if not ((n := done()) < n_trials or first):
+                return
         k = max(1, min(search.batch, n_trials - n))
         first = False
         trials = []
-        told = 0
         try:
-            for _ in range(k):
-                trials.append(study.ask())
-            configs = [
-                _config_from(search.base, {name: r.suggest(t, name) for name, r in search.space.items()})
-                for t in trials
-            ]
+            with _interrupts_deferred():
+                for _ in range(k):
+                    trials.append(study.ask())
+                configs = [
+                    _config_from(search.base, {name: r.suggest(t, name) for name, r in search.space.items()})
+                    for t in trials
+                ]
             values = search.evaluate(configs).mean(axis=1)
+        except BaseException:  # interrupted (Ctrl-C, a stopped worker) or failed
+            with _interrupts_deferred():
+                for t in trials:
+                    with contextlib.suppress(Exception):
+                        study.tell(t, state=optuna.trial.TrialState.FAIL)
+            raise
+        with _interrupts_deferred():
             for t, v in zip(trials, values, strict=True):
                 t.set_user_attr("worker_pid", os.getpid())
                 study.tell(
                     t, float(v) if np.isfinite(v) else float("inf"), state=optuna.trial.TrialState.COMPLETE
                 )
-                told += 1
-        except BaseException:  # interrupted (Ctrl-C, a stopped worker) or failed
-            for t in trials[told:]:
-                with contextlib.suppress(Exception):
-                    study.tell(t, state=optuna.trial.TrialState.FAIL)
-            raise
-        if progress is not None:
-            progress(min(done(), n_trials), n_trials, label)
+            if progress is not None:
+                progress(min(done(), n_trials), n_trials, label)
+
+
+@contextlib.contextmanager
+def _interrupts_deferred():
+    """Signals whose Python handler would interrupt (Ctrl-C's KeyboardInterrupt, a stopped
+    worker's SIGTERM) are held back meanwhile and acted on when it ends."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            old[sig] = handler
+            signal.signal(sig, lambda signum, _frame: got.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    for sig in got:
+        old[sig](sig, None)
 
 
 def _stop(*_: object) -> None:
