@@ -186,7 +186,7 @@ class Postgres:
                 if (pkg.parent / "pgserver.libs").is_dir():
                     shutil.copytree(pkg.parent / "pgserver.libs", site / "pgserver.libs", symlinks=True)
                 bin_dir = site / "pgserver" / "pginstall" / "bin"
-                self.run_as = {"user": who.pw_uid, "group": who.pw_gid}
+                self.run_as = {"user": who.pw_uid, "group": who.pw_gid, "extra_groups": []}
             data, self.socket_dir = self.root / "data", self.root / "sock"
             for d in (data, self.socket_dir):
                 d.mkdir()
