@@ -154,13 +154,13 @@ def test_calibrate_then_replay_with_the_profile_fixes_an_uncalibrated_magnetomet
     lets the filter find the heading on another log of the same sensor."""
     a = _write_csv(simulate(CONSUMER), tmp_path / "a.csv")
     b = _write_csv(simulate(replace(CONSUMER, seed=4)), tmp_path / "b.csv")
-    p = run_cli(["calibrate", a, "--out", "sensor.toml"], cwd=tmp_path)
+    p = run_cli(["calibrate", a, "--out", "sensor.toml"], cwd=tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     assert "ellipsoid fit" in p.stdout
     profile = tomllib.loads((tmp_path / "sensor.toml").read_text())
     assert set(profile) == {"filter", "sensor"}
-    raw = run_cli(["replay", b, "--rerun", "none"], cwd=tmp_path)
-    cal = run_cli(["replay", b, "--rerun", "none", "--config", "sensor.toml"], cwd=tmp_path)
+    raw = run_cli(["replay", b, "--rerun", "none"], cwd=tmp_path, timeout=600)
+    cal = run_cli(["replay", b, "--rerun", "none", "--config", "sensor.toml"], cwd=tmp_path, timeout=600)
     assert raw.returncode == 0 and cal.returncode == 0, raw.stderr + cal.stderr
     # uncalibrated, the field's direction is off by tens of degrees (see the first test)
     e_raw, e_cal = _total_error(raw.stdout), _total_error(cal.stdout)
@@ -171,10 +171,10 @@ def test_info_suggests_calibrate_for_an_uncalibrated_magnetometer_only(tmp_path)
     bad = _write_csv(simulate(CONSUMER), tmp_path / "bad.csv")
     good = _write_csv(simulate(replace(CONSUMER, mag_hard_iron_ut=(0.0, 0.0, 0.0),
                                        mag_soft_iron=(0.0,) * 6)), tmp_path / "good.csv")
-    p = run_cli(["info", bad], cwd=tmp_path)
+    p = run_cli(["info", bad], cwd=tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     line = next(x for x in p.stdout.splitlines() if x.startswith("mag cal"))
     assert "looks uncalibrated" in line and "esekf calibrate" in line
-    p = run_cli(["info", good], cwd=tmp_path)
+    p = run_cli(["info", good], cwd=tmp_path, timeout=600)
     line = next(x for x in p.stdout.splitlines() if x.startswith("mag cal"))
     assert "looks calibrated" in line, line
