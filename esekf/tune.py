@@ -119,6 +119,7 @@ class FoldResult:
     train_value: float
     held_out_value: float
     config: FilterConfig
+    held_out_baseline: float = float("nan")  # the starting configuration on the same logs
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,24 @@ class TuneResult:
     history: tuple[float, ...] = field(default=())  # objective per trial of the final study, in order
     importance: dict[str, float] = field(default_factory=dict)
     elapsed_s: float = 0.0
+
+    @property
+    def held_out_value(self) -> float:
+        """Mean over the folds of the tuned configurations on their held-out logs (nan: no folds)."""
+        return float(np.mean([f.held_out_value for f in self.folds])) if self.folds else float("nan")
+
+    @property
+    def held_out_baseline(self) -> float:
+        """The same for the starting configuration, on the same held-out logs."""
+        return float(np.mean([f.held_out_baseline for f in self.folds])) if self.folds else float("nan")
+
+    @property
+    def generalises(self) -> bool | None:
+        """Whether tuning beat the starting configuration on logs it did not see (None: no folds
+        to tell). When it did not, the search fitted the tuning logs, not the sensor."""
+        if not self.folds:
+            return None
+        return self.held_out_value <= self.held_out_baseline
 
 
 def _config_from(base: FilterConfig, params: dict) -> FilterConfig:
@@ -404,9 +423,10 @@ def tune(
                 progress,
                 f"fold {f + 1}/{folds}",
             )
-            held_value = float(search.subset(held).evaluate([cfg]).mean())
+            held_value, held_base = search.subset(held).evaluate([cfg, base]).mean(axis=1)
             fold_results.append(
-                FoldResult(tuple(log_names[i] for i in held), float(study.best_value), held_value, cfg)
+                FoldResult(tuple(log_names[i] for i in held), float(study.best_value), float(held_value),
+                           cfg, float(held_base))
             )
         cfg, study = _optimize(
             search, opened, storage, name, jobs, seed, progress, "final study" if folds else "study"

@@ -90,6 +90,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--plot", metavar="FILE.png", help="objective and importance plot (default: next to --out)"
     )
     g.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    g.add_argument(
+        "--keep-tuned",
+        action="store_true",
+        help="write the tuned configuration even when it scores worse than the starting one on the "
+        "held-out logs (by default the starting one is written then, with a warning)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -131,21 +137,40 @@ def run(args: argparse.Namespace) -> int:
 
         lines.append(
             f"  mean: train {np.mean([f.train_value for f in res.folds]):.3f}, "
-            f"held out {np.mean([f.held_out_value for f in res.folds]):.3f}"
+            f"held out {res.held_out_value:.3f} (the starting configuration there: "
+            f"{res.held_out_baseline:.3f})"
         )
     lines.append(f"all logs: {res.value:.3f} (the starting configuration: {res.baseline:.3f})")
     if res.importance:
         top = sorted(res.importance.items(), key=lambda kv: -kv[1])[:6]
         lines.append("most important: " + ", ".join(f"{k} {v:.2f}" for k, v in top))
+    chosen = res.config
+    if res.generalises is False:
+        verdict = (
+            f"the tuned configurations score worse on the logs they did not see than the starting "
+            f"configuration ({res.held_out_value:.3f} against {res.held_out_baseline:.3f} held out): "
+            "the search fitted these logs, not the sensor"
+        )
+        if args.keep_tuned:
+            lines.append(f"warning: {verdict}; written anyway (--keep-tuned)")
+        else:
+            chosen = base
+            lines.append(f"warning: {verdict}; the starting configuration is written instead "
+                         "(--keep-tuned writes the tuned one; more logs or fewer --params may help)")
+    elif res.generalises is None:
+        lines.append("note: no held-out logs (one log, or --folds 0): nothing tells whether the result "
+                     "generalises beyond the tuning logs")
     print("\n".join(lines))
+    if res.generalises is False:
+        warn(lines[-1].removeprefix("warning: "))
     if args.out:
         header = config_header(args._argv, args.logs) + "\n" + "\n".join(lines)
-        Path(args.out).write_text(res.config.to_toml(header))
+        Path(args.out).write_text(chosen.to_toml(header))
         png = Path(args.plot) if args.plot else Path(args.out).with_suffix(".png")
         plot(res, png)
         print(f"wrote {args.out} and {png}")
     else:
-        sys.stdout.write(res.config.to_toml())
+        sys.stdout.write(chosen.to_toml())
         if args.plot:
             plot(res, args.plot)
     if res.value > res.baseline:
