@@ -1,7 +1,8 @@
 """The ``esekf`` command line: parser, subcommand dispatch and exit codes.
 
 Exit codes: 0 done, 1 bad input (the message on stderr, no traceback), 2 bad usage
-(argparse), 130 interrupted. Set ``ESEKF_TRACEBACK=1`` to see the traceback of a bad-input
+(argparse, with the subcommand's own usage), 130 interrupted, 141 stdout closed by its
+reader (``| head``; nothing is printed). Set ``ESEKF_TRACEBACK=1`` to see the traceback of a bad-input
 error as well. Nothing heavy is imported here: each subcommand imports what it needs when
 it runs (see :mod:`esekf.commands`).
 """
@@ -68,7 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:
+            # Unknown options belong to the subcommand's usage, not to the top-level one.
+            (getattr(args, "_subparser", None) or parser).error(
+                f"unrecognized arguments: {' '.join(extra)}"
+            )
     except SystemExit as e:  # --help, --version (0) and bad usage (2)
         return int(e.code or 0)
     if args.command is None:
@@ -76,9 +82,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args._argv = argv
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()  # here, where a closed pipe can still be handled
+        return code
     except SystemExit as e:  # a subcommand's own usage check (parser.error: 2)
         return int(e.code or 0)
+    except BrokenPipeError:
+        return _stdout_closed()
     except (LogError, BadInput) as e:
         return _fail(str(e))
     except FileNotFoundError as e:
@@ -90,6 +100,18 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("esekf: interrupted", file=sys.stderr)
         return 130
+
+
+def _stdout_closed() -> int:
+    """The reader of stdout went away (``esekf evaluate ... | head``): stop quietly, as
+    Unix tools do. stdout is pointed at /dev/null so that the interpreter's last flush of
+    the unwritten rest does not complain either; the code is that of a SIGPIPE death."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout without a file descriptor (captured in tests)
+        pass
+    return 128 + 13
 
 
 def _fail(message: str) -> int:

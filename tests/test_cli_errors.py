@@ -117,10 +117,7 @@ def test_bad_configuration_and_outputs(tmp_path, capsys, m):
     _fails(
         capsys, ["replay", log, "--config", tmp_path / "none.toml"], "none.toml", "no such configuration file"
     )
-    _fails(capsys, ["replay", log, "--out", tmp_path / "est.txt"], "est.txt", "must end in .csv or .mcap")
     _fails(capsys, ["replay", log, "--out", tmp_path / "no" / "dir" / "est.csv"], "no such folder")
-    _fails(capsys, ["replay", log, "--rerun", "save", tmp_path / "x.mp4"], "must end in .rrd")
-    _fails(capsys, ["convert", log, tmp_path / "out.bag"], "out.bag", "must end in .mcap")
     _fails(
         capsys,
         ["evaluate", write_csv(tmp_path / "notruth.csv", m, truth=False)],
@@ -147,6 +144,19 @@ def test_unreachable_viewers(tmp_path, capsys, m, monkeypatch):
 
 def test_bad_usage_is_exit_code_2(tmp_path, capsys):
     _fails(capsys, ["replay", "--rerun", "bogus"], "unknown mode 'bogus'", code=2)
+    # Unsupported output names are usage errors that name the supported extensions.
+    log = tmp_path / "log.csv"
+    _, err = _fails(capsys, ["replay", log, "--out", tmp_path / "est.txt"], "est.txt", ".csv or .mcap", code=2)
+    assert "usage: esekf replay" in err
+    _fails(capsys, ["replay", log, "--rerun", "save", tmp_path / "x.mp4"], "must end in .rrd", code=2)
+    _, err = _fails(capsys, ["convert", log, tmp_path / "out.bag"], "out.bag", "must end in .mcap", code=2)
+    assert "usage: esekf convert" in err
+    _fails(capsys, ["allan", log, "--out", tmp_path / "noise.txt"], "must end in .toml", code=2)
+    _fails(capsys, ["tune", log, "--out", tmp_path / "best.json"], "must end in .toml", code=2)
+    # An unknown option gets the subcommand's usage, not the top-level one.
+    for cmd, *rest in (("replay",), ("info", log), ("evaluate", log), ("convert", log, "o.mcap"), ("config",)):
+        _, err = _fails(capsys, [cmd, "--bogus", *rest], "unrecognized arguments: --bogus", code=2)
+        assert f"usage: esekf {cmd} " in err and "{replay,info" not in err
     _fails(capsys, ["replay", "--realtime", "-3"], "speed must be positive", code=2)
     _fails(capsys, ["replay", "--convention", "euler"], "invalid choice", code=2)
     _fails(capsys, ["evaluate"], "required", code=2)

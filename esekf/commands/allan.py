@@ -13,7 +13,9 @@ from esekf.commands.common import (
     config_header,
     effective_config,
     read_one,
+    refuse_overwriting,
 )
+from esekf.writers.atomic import atomic_output, atomic_outputs
 
 HELP = "Allan deviation of a static log; gyro/accelerometer noise read off it, as filter parameters"
 DESCRIPTION = """\
@@ -47,6 +49,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from esekf.allan import analyse, plot
 
+    if args.out and not args.out.endswith(".toml"):
+        args._subparser.error(f"--out {args.out}: the file name must end in .toml")
+    png = Path(args.plot) if args.plot else Path(args.out).with_suffix(".png") if args.out else None
+    refuse_overwriting(
+        [*([("--out", Path(args.out))] if args.out else []), *([("--plot", png)] if png else [])],
+        [args.log, args.config],
+    )
     log = read_one(args.log, args)
     try:
         res = analyse(log, args.start, args.duration)
@@ -60,14 +69,13 @@ def run(args: argparse.Namespace) -> int:
         f"rad/s^2/sqrt(Hz), zru_noise {cfg.zru_noise:.3g} rad/s"
     )
     if args.out:
-        if not args.out.endswith(".toml"):
-            raise BadInput(f"--out {args.out}: the file name must end in .toml")
-        Path(args.out).write_text(cfg.to_toml(config_header(args._argv, [args.log]) + "\n" + report))
-        png = Path(args.plot) if args.plot else Path(args.out).with_suffix(".png")
-        plot(res, png)
+        with atomic_outputs([args.out, png]) as (tmp, tmp_png):
+            tmp.write_text(cfg.to_toml(config_header(args._argv, [args.log]) + "\n" + report))
+            plot(res, tmp_png)
         print(f"wrote {args.out} and {png}")
     else:
-        if args.plot:
-            plot(res, args.plot)
+        if png:
+            with atomic_output(png) as tmp_png:
+                plot(res, tmp_png)
         sys.stdout.write(cfg.to_toml())
     return 0

@@ -26,6 +26,7 @@ __all__ = [
     "positive_int",
     "read_one",
     "read_options",
+    "refuse_overwriting",
     "warn",
 ]
 
@@ -57,6 +58,28 @@ def command_line(argv: list[str] | None = None) -> str:
     """The command as typed, quoted so that it can be pasted back into a shell."""
     args = sys.argv[1:] if argv is None else argv
     return shlex.join(["esekf", *args])
+
+
+def refuse_overwriting(outputs: list[tuple[str, str | Path]], inputs: list[str | Path | None]) -> None:
+    """Refuse, before any work, outputs that are one of the inputs or are named twice.
+
+    ``outputs``: (how the command line names it, path), e.g. ("--out", "est.csv"); a CSV's
+    sidecar is one of them. ``inputs``: the logs and the --config file (None: not given).
+    """
+    from esekf.writers.atomic import clashing_output, same_file
+
+    given = [Path(p) for p in inputs if p is not None]
+    for k, (what, out) in enumerate(outputs):
+        inp = clashing_output(out, given)
+        if inp is not None:
+            raise BadInput(
+                f"{what} {out}: writing it would overwrite the input {inp}; choose another file name"
+            )
+        for other_what, other in outputs[:k]:
+            if same_file(out, other):
+                raise BadInput(
+                    f"{what} {out}: the same file as {other_what} {other}; choose another file name"
+                )
 
 
 # -- reading logs ----------------------------------------------------------------------------

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from esekf.commands.common import BadInput, add_read_arguments, read_options, warn
+from esekf.commands.common import BadInput, add_read_arguments, read_options, refuse_overwriting, warn
 
 HELP = "convert any supported log to an MCAP of ROS 2 messages (IMU, magnetic field, ground truth)"
 DESCRIPTION = """\
@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     if out.suffix.lower() != ".mcap":
-        raise BadInput(f"{out}: the output file name must end in .mcap")
+        args._subparser.error(f"OUT {out}: the output file name must end in .mcap")
+    refuse_overwriting([("OUT", out)], [args.input])
     try:
         log = convert(args.input, out, read_options(args), compression=args.compression)
     except ValueError as e:

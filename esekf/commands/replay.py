@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -15,8 +16,10 @@ from esekf.commands.common import (
     effective_config,
     positive_int,
     read_one,
+    refuse_overwriting,
     warn,
 )
+from esekf.writers.atomic import atomic_output
 
 HELP = "run the filter over a log; save or stream it to Rerun, write CSV/MCAP estimates"
 DESCRIPTION = """\
@@ -141,9 +144,9 @@ def run(args: argparse.Namespace) -> int:
     outs = [Path(o) for o in args.out]
     for o in outs:
         if o.suffix.lower() not in (".csv", ".mcap"):
-            raise BadInput(f"--out {o}: the file name must end in .csv or .mcap")
+            args._subparser.error(f"--out {o}: the file name must end in .csv or .mcap")
     if mode == "save" and target is not None and not target.lower().endswith(".rrd"):
-        raise BadInput(f"--rerun save {target}: the file name must end in .rrd")
+        args._subparser.error(f"--rerun save {target}: the file name must end in .rrd")
     for o in [*outs, *([Path(target)] if mode == "save" and target else [])]:
         parent = o.parent if str(o.parent) else Path(".")
         if not parent.is_dir():
@@ -155,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
     from esekf.paths import sample_log
 
     log_path = Path(args.log) if args.log is not None else sample_log()
+    outputs = _outputs(outs, target if mode == "save" else None)
+    refuse_overwriting(outputs, [log_path, args.config])
     config = effective_config(args)
     header = config_header(args._argv, [str(log_path)])
     if args.print_config:
@@ -197,27 +202,33 @@ def run(args: argparse.Namespace) -> int:
         provenance = _provenance_md(args, log, results, summary)
         bp = ro.build_blueprint(log, results)
         rrd = (Path(target) if target else _default_rrd(log.name)) if mode == "save" else None
+        if rrd is not None and not target:
+            refuse_overwriting([*outputs, ("--rerun save", rrd)], [log_path, args.config])
         decimate = args.decimate or max(1, -(-len(log) // AUTO_DECIMATE_ABOVE))
         if decimate > 1 and args.decimate is None:
             warn(
                 f"Rerun: dense series keep every {decimate}th sample ({len(log)} samples; "
                 "--decimate 1 keeps all)"
             )
-        rec = ro.open_recording(mode, str(rrd) if rrd else target, bp)
-        try:
-            with Progress("rerun", enabled=not args.quiet) as bar:
-                ro.send_replay(
-                    rec,
-                    log,
-                    results,
-                    config_toml=toml,
-                    provenance_md=provenance,
-                    decimate=decimate,
-                    realtime=args.realtime,
-                    progress=bar,
-                )
-        finally:
-            rec.disconnect()
+        with contextlib.ExitStack() as stack:
+            # A saved recording is written to a temporary file, renamed once it is closed.
+            sink = str(stack.enter_context(atomic_output(rrd))) if rrd is not None else target
+            rec = ro.open_recording(mode, sink, bp)
+            try:
+                with Progress("rerun", enabled=not args.quiet) as bar:
+                    ro.send_replay(
+                        rec,
+                        log,
+                        results,
+                        config_toml=toml,
+                        provenance_md=provenance,
+                        decimate=decimate,
+                        realtime=args.realtime,
+                        progress=bar,
+                    )
+                rec.flush()
+            finally:
+                rec.disconnect()
         if rrd is not None:
             written.append(f"{rrd} (open with: rerun {rrd})")
         else:
@@ -226,6 +237,20 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(format_summary(log, results, summary, written))
     return 0
+
+
+def _outputs(outs: list[Path], rrd: str | None) -> list[tuple[str, Path]]:
+    """Every file the run writes, named as on the command line (a CSV's sidecar too)."""
+    from esekf.writers.csv_writer import config_sidecar_path
+
+    named: list[tuple[str, Path]] = []
+    for o in outs:
+        named.append(("--out", o))
+        if o.suffix.lower() == ".csv":
+            named.append((f"--out {o}: its sidecar", config_sidecar_path(o)))
+    if rrd:
+        named.append(("--rerun save", Path(rrd)))
+    return named
 
 
 def _rerun_out():

@@ -14,8 +14,10 @@ from esekf.commands.common import (
     effective_config,
     positive_int,
     read_one,
+    refuse_overwriting,
     warn,
 )
+from esekf.writers.atomic import atomic_output, atomic_outputs
 
 HELP = "tune the filter's parameters against ground truth (optuna), cross-validated across logs"
 DESCRIPTION = """\
@@ -87,7 +89,12 @@ def run(args: argparse.Namespace) -> int:
     from esekf.tune import plot, tune
 
     if args.out and not args.out.endswith(".toml"):
-        raise BadInput(f"--out {args.out}: the file name must end in .toml")
+        args._subparser.error(f"--out {args.out}: the file name must end in .toml")
+    png = Path(args.plot) if args.plot else Path(args.out).with_suffix(".png") if args.out else None
+    refuse_overwriting(
+        [*([("--out", Path(args.out))] if args.out else []), *([("--plot", png)] if png else [])],
+        [*args.logs, args.config],
+    )
     base = effective_config(args)
     logs = [read_one(path, args) for path in args.logs]
     params = [s.strip() for s in args.params.split(",") if s.strip()] if args.params else None
@@ -131,14 +138,15 @@ def run(args: argparse.Namespace) -> int:
     print("\n".join(lines))
     if args.out:
         header = config_header(args._argv, args.logs) + "\n" + "\n".join(lines)
-        Path(args.out).write_text(res.config.to_toml(header))
-        png = Path(args.plot) if args.plot else Path(args.out).with_suffix(".png")
-        plot(res, png)
+        with atomic_outputs([args.out, png]) as (tmp, tmp_png):
+            tmp.write_text(res.config.to_toml(header))
+            plot(res, tmp_png)
         print(f"wrote {args.out} and {png}")
     else:
         sys.stdout.write(res.config.to_toml())
-        if args.plot:
-            plot(res, args.plot)
+        if png:
+            with atomic_output(png) as tmp_png:
+                plot(res, tmp_png)
     if res.value > res.baseline:
         warn("no trial beat the starting configuration")
     return 0

@@ -9,7 +9,8 @@ boolean columns as integers. NaN is written ``nan``.
 The effective configuration of the run, when given, goes into a sidecar file
 ``<file>.config.toml`` next to the CSV (``est.csv`` -> ``est.csv.config.toml``), so the
 CSV itself stays plain. Writing a CSV without a configuration removes a stale sidecar of
-the same name, so that a sidecar always describes the CSV beside it.
+the same name, so that a sidecar always describes the CSV beside it. Both files are written
+to temporary files first and renamed into place together (:mod:`esekf.writers.atomic`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from esekf.errors import LogError
+from esekf.writers.atomic import atomic_outputs
 
 __all__ = ["BASE_COLUMNS", "config_sidecar_path", "read_estimates_csv", "write_estimates_csv"]
 
@@ -77,17 +79,17 @@ def write_estimates_csv(
     # One %-format per chunk of rows: the formatting runs in C, not row by row in Python.
     row_fmt = ",".join("%d" if i else "%.17g" for i in is_int) + "\n"
     table = np.column_stack(arrays) if n else np.zeros((0, len(names)))
-    with path.open("w", encoding="ascii", newline="") as f:
-        f.write(",".join(names) + "\n")
-        for start in range(0, n, _CHUNK_ROWS):
-            block = table[start:start + _CHUNK_ROWS]
-            f.write((row_fmt * block.shape[0]) % tuple(block.ravel().tolist()))
-
     sidecar = config_sidecar_path(path)
-    if config_toml is not None:
-        text = config_toml if config_toml.endswith("\n") else config_toml + "\n"
-        sidecar.write_text(text, encoding="utf-8")
-    elif sidecar.exists():
+    with atomic_outputs([path, sidecar]) as (tmp, tmp_sidecar):
+        with tmp.open("w", encoding="ascii", newline="") as f:
+            f.write(",".join(names) + "\n")
+            for start in range(0, n, _CHUNK_ROWS):
+                block = table[start:start + _CHUNK_ROWS]
+                f.write((row_fmt * block.shape[0]) % tuple(block.ravel().tolist()))
+        if config_toml is not None:
+            text = config_toml if config_toml.endswith("\n") else config_toml + "\n"
+            tmp_sidecar.write_text(text, encoding="utf-8")
+    if config_toml is None and sidecar.exists():
         sidecar.unlink()
     return path
 

@@ -11,6 +11,8 @@
   ``PoseInFrame``), written with foxglove-sdk as protobuf.
 - the effective configuration, when given, as a Metadata record ``esekf.config`` whose
   key ``toml`` holds the TOML text.
+
+The file appears whole or not at all (:mod:`esekf.writers.atomic`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from esekf.readers.cdr_imu import encode_fixed, flatten_ros2
+from esekf.writers.atomic import atomic_output
 from esekf.writers.ros2_log import Ros2McapWriter, stamp_fields
 from esekf.writers.ros2_schemas import schema_text
 
@@ -105,34 +108,35 @@ def _write_foxglove(path, t, q, frame_id, parent_frame, config_toml, topics) -> 
         cdr.append((ch, data, size))
     tf = FrameTransformChannel("/esekf/tf", context=ctx)
     pose = PoseInFrameChannel("/esekf/pose", context=ctx)
-    writer = foxglove.open_mcap(path, allow_overwrite=True, context=ctx)
-    try:
-        if config_toml is not None:
-            writer.write_metadata(CONFIG_METADATA, {"toml": config_toml})
-        sec = (t // 1_000_000_000).tolist()
-        nsec = (t % 1_000_000_000).tolist()
-        origin = Vector3(x=0.0, y=0.0, z=0.0)
-        for k, (tk, w_, x, y, z) in enumerate(zip(t.tolist(), *q.T.tolist(), strict=True)):
-            for ch, data, size in cdr:
-                ch.log(data[k * size : (k + 1) * size], log_time=tk)
-            stamp = Timestamp(sec[k], nsec[k])
-            rot = Quaternion(x=x, y=y, z=z, w=w_)
-            tf.log(
-                FrameTransform(
-                    timestamp=stamp,
-                    parent_frame_id=parent_frame,
-                    child_frame_id=frame_id,
-                    translation=origin,
-                    rotation=rot,
-                ),
-                log_time=tk,
-            )
-            pose.log(
-                PoseInFrame(
-                    timestamp=stamp, frame_id=parent_frame, pose=Pose(position=origin, orientation=rot)
-                ),
-                log_time=tk,
-            )
-    finally:
-        writer.close()
+    with atomic_output(path) as tmp:
+        writer = foxglove.open_mcap(tmp, allow_overwrite=True, context=ctx)
+        try:
+            if config_toml is not None:
+                writer.write_metadata(CONFIG_METADATA, {"toml": config_toml})
+            sec = (t // 1_000_000_000).tolist()
+            nsec = (t % 1_000_000_000).tolist()
+            origin = Vector3(x=0.0, y=0.0, z=0.0)
+            for k, (tk, w_, x, y, z) in enumerate(zip(t.tolist(), *q.T.tolist(), strict=True)):
+                for ch, data, size in cdr:
+                    ch.log(data[k * size : (k + 1) * size], log_time=tk)
+                stamp = Timestamp(sec[k], nsec[k])
+                rot = Quaternion(x=x, y=y, z=z, w=w_)
+                tf.log(
+                    FrameTransform(
+                        timestamp=stamp,
+                        parent_frame_id=parent_frame,
+                        child_frame_id=frame_id,
+                        translation=origin,
+                        rotation=rot,
+                    ),
+                    log_time=tk,
+                )
+                pose.log(
+                    PoseInFrame(
+                        timestamp=stamp, frame_id=parent_frame, pose=Pose(position=origin, orientation=rot)
+                    ),
+                    log_time=tk,
+                )
+        finally:
+            writer.close()
     return path

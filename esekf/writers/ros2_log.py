@@ -25,6 +25,7 @@ import numpy as np
 
 from esekf.log import ImuLog
 from esekf.readers.cdr_imu import FixedLayout, encode_fixed, flatten_ros2
+from esekf.writers.atomic import atomic_output
 from esekf.writers.ros2_schemas import schema_text
 
 __all__ = ["Ros2McapWriter", "stamp_fields", "write_ros2_log"]
@@ -43,7 +44,10 @@ def stamp_fields(t_ns: np.ndarray) -> dict[str, np.ndarray]:
 
 
 class Ros2McapWriter:
-    """Collects batches of fixed-layout ROS 2 messages, then writes them in log-time order."""
+    """Collects batches of fixed-layout ROS 2 messages, then writes them in log-time order.
+
+    The file appears whole or not at all (:mod:`esekf.writers.atomic`).
+    """
 
     def __init__(
         self,
@@ -100,7 +104,7 @@ class Ros2McapWriter:
         # Message indexes cost 16 uncompressed bytes per message; without them readers scan
         # each chunk (the chunk indexes stay).
         index = IndexType.ALL if self.message_indexes else IndexType.ALL & ~IndexType.MESSAGE
-        with open(self.path, "wb") as f:
+        with atomic_output(self.path) as tmp, open(tmp, "wb") as f:
             w = Writer(f, chunk_size=self.chunk_size, compression=comp[self.compression], index_types=index)
             w.start(profile="ros2", library=self.library)
             for name, data in self._metadata:
