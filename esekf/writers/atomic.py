@@ -35,7 +35,7 @@ def atomic_outputs(paths: Sequence[str | Path]) -> Iterator[list[Path]]:
 
     A temporary file the block did not create is skipped at the rename (the destination is
     then left alone). An ``OSError`` raised while writing a temporary file is re-raised
-    naming the destination, which is what the user asked for.
+    naming its destination, the file the user asked for.
     """
     # A symbolic link at the destination stays a link: the file it points to is replaced.
     finals = [Path(os.path.realpath(p)) if Path(p).is_symlink() else Path(p) for p in paths]
@@ -44,8 +44,10 @@ def atomic_outputs(paths: Sequence[str | Path]) -> Iterator[list[Path]]:
         try:
             yield temps
         except OSError as e:
-            for final, temp in zip(finals, temps, strict=True):
-                if e.filename is not None and Path(e.filename) == temp:
+            # A failed write() names no file: the temporary file written last is the one.
+            pairs = list(zip(finals, temps, strict=True))
+            for final, temp in reversed(pairs):
+                if Path(e.filename) == temp if e.filename is not None else temp.exists():
                     raise OSError(e.errno, e.strerror, str(final)) from None
             raise
         for final, temp in zip(finals, temps, strict=True):
