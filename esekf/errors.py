@@ -32,7 +32,7 @@ class LogError(ValueError):
         if topic is not None:
             where.append(f"topic {topic}")
         if index is not None:
-            where.append(f"sample {index}")
+            where.append(f"sample index {index}")
         text = (": ".join([", ".join(where), problem]) if where else problem)
         if hint:
             text += f" ({hint})"

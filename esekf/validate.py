@@ -68,7 +68,7 @@ def check_finite(arrays: dict[str, np.ndarray], mag_new, **where) -> None:
             n_bad = int(np.count_nonzero(~finite))
             raise LogError(
                 f"{name} holds NaN or inf ({n_bad} sample(s), first {a[k].tolist()})",
-                index=k, hint="pass repair=True / --repair to drop such samples", **where,
+                index=k, hint="pass --repair to drop such samples", **where,
             )
 
 
@@ -78,13 +78,13 @@ def check_timing(t: np.ndarray, policy: LogPolicy, **where) -> None:
         k = int(np.argmax(dt < 0)) + 1
         raise LogError(
             f"timestamp goes backwards by {-dt[k - 1] * 1e-6:.3f} ms",
-            index=k, hint="pass repair=True / --repair to drop such samples", **where,
+            index=k, hint="pass --repair to drop such samples", **where,
         )
     if np.any(dt == 0):
         k = int(np.argmax(dt == 0)) + 1
         raise LogError(
             f"timestamp repeats ({int(t[k])} ns)",
-            index=k, hint="pass repair=True / --repair to drop such samples", **where,
+            index=k, hint="pass --repair to drop such samples", **where,
         )
     period = float(np.median(dt))
     if not policy.allow_gaps:
@@ -92,10 +92,10 @@ def check_timing(t: np.ndarray, policy: LogPolicy, **where) -> None:
         if gap.any():
             k = int(np.argmax(gap))
             raise LogError(
-                f"timestamps jump by {dt[k] * 1e-6:.3f} ms after sample {k}, "
+                f"timestamps jump by {dt[k] * 1e-6:.3f} ms after sample index {k}, "
                 f"{dt[k] / period:.1f} nominal periods of {period * 1e-6:.3f} ms "
                 f"({int(np.count_nonzero(gap))} such gap(s))",
-                index=k + 1, hint="pass allow_gaps=True / --allow-gaps to accept gaps", **where,
+                index=k + 1, hint="pass --allow-gaps to accept gaps", **where,
             )
     if not policy.allow_irregular and dt.size >= 20:
         off = np.abs(dt - period) > 0.5 * period
@@ -105,7 +105,7 @@ def check_timing(t: np.ndarray, policy: LogPolicy, **where) -> None:
                 f"irregular sampling: {100 * np.count_nonzero(off) / dt.size:.0f}% of periods differ "
                 f"from the median {period * 1e-6:.3f} ms by more than half (mixed rates, or log time "
                 f"instead of header stamps?)",
-                index=k + 1, hint="pass allow_irregular=True / --allow-irregular to accept it", **where,
+                index=k + 1, hint="pass --allow-irregular to accept it", **where,
             )
 
 

@@ -335,7 +335,7 @@ def test_wrong_payload_for_the_type_is_reported(tmp_path: Path) -> None:
     d = _data(60)
     path = _write_bag(tmp_path / "w.bag", 1, d, mag_topic=None, truth_topics=(), imu_topics=(),
                       extra=[("/imu/data", "sensor_msgs/msg/Imu", [b"\x00" * 20] * 60)])
-    with pytest.raises(LogError, match=r"topic /imu/data, sample 0: cannot decode message"):
+    with pytest.raises(LogError, match=r"topic /imu/data, sample index 0: cannot decode message"):
         read_bag(path)
 
 
@@ -343,7 +343,7 @@ def test_nan_magnetometer_refused_then_dropped(tmp_path: Path) -> None:
     d = _data(300)
     d["mag_t"][5] = np.nan
     path = _write_bag(tmp_path / "m.bag", 1, d)
-    with pytest.raises(LogError, match=r"topic /imu/mag, sample 5: magnetic field holds NaN"):
+    with pytest.raises(LogError, match=r"topic /imu/mag, sample index 5: magnetic field holds NaN"):
         read_bag(path)
     log = read_bag(path, ReadOptions(repair=True))
     assert any("magnetometer" in r.what and r.indices == (5,) for r in log.repairs)
@@ -362,7 +362,7 @@ def test_imu_time_jump_is_refused(tmp_path: Path) -> None:
     d = _data(300)
     d["t"][150:] += 2_000_000_000
     path = _write_bag(tmp_path / "j.bag", 1, d, mag_topic=None, truth_topics=())
-    with pytest.raises(LogError, match=r"topic /imu/data, sample 150: timestamps jump"):
+    with pytest.raises(LogError, match=r"topic /imu/data, sample index 150: timestamps jump"):
         read_bag(path)
 
 
@@ -384,5 +384,5 @@ def test_align_mag_against_a_loop() -> None:
 
 
 def test_align_mag_refuses_unsorted() -> None:
-    with pytest.raises(LogError, match="sample 2: magnetometer timestamps go backwards"):
+    with pytest.raises(LogError, match="sample index 2: magnetometer timestamps go backwards"):
         align_mag(np.arange(10), np.array([1, 3, 2]), np.zeros((3, 3)))

@@ -117,7 +117,7 @@ def test_missing_variable_is_named(tmp_path: Path) -> None:
     ("imu_gyr", np.zeros((600, 2)), r"imu_gyr must have shape \(N, 3\), got \(600, 2\)"),
     ("imu_acc", np.zeros((599, 3)), r"imu_acc has 599 rows but imu_gyr has 600"),
     ("opt_quat", np.zeros((600, 3)), r"opt_quat must have shape \(N, 4\)"),
-    ("movement", np.full((600, 1), 2, np.uint8), r"sample 0: movement must be 0 or 1"),
+    ("movement", np.full((600, 1), 2, np.uint8), r"sample index 0: movement must be 0 or 1"),
     ("sampling_rate", np.array([[0.0]]), r"sampling_rate must be a positive number"),
     ("sampling_rate", np.array([[100.0, 200.0]]), r"sampling_rate must be one number"),
     ("imu_gyr", "text", r"imu_gyr is not a numeric array"),
@@ -134,7 +134,7 @@ def test_non_finite_imu_rows_refused_or_repaired(tmp_path: Path) -> None:
     d["imu_gyr"][123, 1] = np.nan
     d["imu_acc"][400, 2] = np.inf
     path = _save(tmp_path / "nan.mat", d)
-    with pytest.raises(LogError, match=r"nan\.mat, sample 123: gyr_b holds NaN"):
+    with pytest.raises(LogError, match=r"nan\.mat, sample index 123: gyr_b holds NaN"):
         read_broad(path)
     log = read_log(path, repair=True)
     assert len(log) == 598
@@ -147,7 +147,7 @@ def test_non_finite_imu_rows_refused_or_repaired(tmp_path: Path) -> None:
 def test_non_unit_truth_is_refused(tmp_path: Path) -> None:
     d = _trial()
     d["opt_quat"][200] = [0.0, 0.0, 0.0, 0.0]
-    with pytest.raises(LogError, match=r"z\.mat, sample 200: ground-truth quaternion is not unit"):
+    with pytest.raises(LogError, match=r"z\.mat, sample index 200: ground-truth quaternion is not unit"):
         read_broad(_save(tmp_path / "z.mat", d))
 
 

@@ -68,7 +68,9 @@ def test_info_reports_gaps_and_fails_the_strict_check(tmp_path, capsys):
     path = write_csv(tmp_path / "gap.csv", m, t_ns=t)
     rc, out, err = _run(capsys, ["info", path])
     assert rc == 1
-    assert "gaps       1 longer than 5 periods, the first after sample 399, the largest 1010.000 ms" in out
+    assert (
+        "gaps       1 longer than 5 periods, the first after sample index 399, the largest 1010.000 ms" in out
+    )
     assert "gap.csv" in err and "jump" in err
     rc, out, _ = _run(capsys, ["info", path, "--allow-gaps"])
     assert rc == 0 and "check      ok" in out

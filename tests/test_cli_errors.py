@@ -63,19 +63,22 @@ def test_bad_samples_and_timestamps(tmp_path, capsys, m):
     gyr = m.gyr.copy()
     gyr[10, 1] = np.nan
     nan = write_csv(tmp_path / "nan.csv", m, gyr=gyr)
-    _fails(capsys, ["replay", nan], "nan.csv", "sample 10", "NaN", "--repair")
+    # The sample is named by its 0-based index, said so; the hint in the command line's words.
+    _, err = _fails(capsys, ["replay", nan], "nan.csv", "sample index 10", "NaN", "pass --repair to")
+    assert "=True" not in err
     t = m.t_ns.copy()
     t[20] = t[18]
-    _fails(
-        capsys, ["replay", write_csv(tmp_path / "back.csv", m, t_ns=t)], "back.csv", "sample 20", "backwards"
-    )
+    back = write_csv(tmp_path / "back.csv", m, t_ns=t)
+    _fails(capsys, ["replay", back], "back.csv", "sample index 20", "backwards")
     t = m.t_ns.copy()
     t[30] = t[29]
-    _fails(capsys, ["replay", write_csv(tmp_path / "rep.csv", m, t_ns=t)], "rep.csv", "sample 30", "repeats")
+    rep = write_csv(tmp_path / "rep.csv", m, t_ns=t)
+    _fails(capsys, ["replay", rep], "rep.csv", "sample index 30", "repeats")
     t = m.t_ns.copy()
     t[500:] += 2_000_000_000
     gap = write_csv(tmp_path / "gap.csv", m, t_ns=t)
-    _fails(capsys, ["replay", gap], "gap.csv", "sample 500", "jump", "--allow-gaps")
+    _, err = _fails(capsys, ["replay", gap], "gap.csv", "sample index 500", "jump", "pass --allow-gaps to")
+    assert "after sample index 499" in err and "=True" not in err
 
 
 def test_implausible_units(tmp_path, capsys, m):
@@ -146,7 +149,7 @@ def test_bad_usage_is_exit_code_2(tmp_path, capsys):
     _fails(capsys, ["replay", "--rerun", "bogus"], "unknown mode 'bogus'", code=2)
     # Unsupported output names are usage errors that name the supported extensions.
     log = tmp_path / "log.csv"
-    _, err = _fails(capsys, ["replay", log, "--out", tmp_path / "est.txt"], "est.txt", ".csv or .mcap", code=2)
+    _, err = _fails(capsys, ["replay", log, "--out", tmp_path / "e.txt"], "e.txt", ".csv or .mcap", code=2)
     assert "usage: esekf replay" in err
     _fails(capsys, ["replay", log, "--rerun", "save", tmp_path / "x.mp4"], "must end in .rrd", code=2)
     _, err = _fails(capsys, ["convert", log, tmp_path / "out.bag"], "out.bag", "must end in .mcap", code=2)
@@ -154,7 +157,8 @@ def test_bad_usage_is_exit_code_2(tmp_path, capsys):
     _fails(capsys, ["allan", log, "--out", tmp_path / "noise.txt"], "must end in .toml", code=2)
     _fails(capsys, ["tune", log, "--out", tmp_path / "best.json"], "must end in .toml", code=2)
     # An unknown option gets the subcommand's usage, not the top-level one.
-    for cmd, *rest in (("replay",), ("info", log), ("evaluate", log), ("convert", log, "o.mcap"), ("config",)):
+    commands = (("replay",), ("info", log), ("evaluate", log), ("convert", log, "o.mcap"), ("tune", log))
+    for cmd, *rest in commands:
         _, err = _fails(capsys, [cmd, "--bogus", *rest], "unrecognized arguments: --bogus", code=2)
         assert f"usage: esekf {cmd} " in err and "{replay,info" not in err
     _fails(capsys, ["replay", "--realtime", "-3"], "speed must be positive", code=2)
@@ -184,7 +188,7 @@ def test_real_process_exit_codes(tmp_path, m):
     write_csv(tmp_path / "inf.csv", m, gyr=gyr)
     p = run_cli(["info", "inf.csv"], cwd=tmp_path)
     # info still describes the log (read leniently) but fails the strict check.
-    assert p.returncode == 1 and "sample 5" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 1 and "sample index 5" in p.stderr and "Traceback" not in p.stderr
     assert "imu        " in p.stdout and "lenient    dropped 1 sample(s)" in p.stdout
     p = run_cli(["replay", "--6d", "--rerun"], cwd=tmp_path)
     assert p.returncode == 2 and "usage: esekf replay" in p.stderr

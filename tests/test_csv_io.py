@@ -151,7 +151,7 @@ def test_nan_gyro_is_refused_then_repaired(tmp_path: Path) -> None:
         read_csv(path)
     rows[80][1] = "nan"
     _write(path, ["t_ns", "gx", "gy", "gz", "ax", "ay", "az"], rows)
-    with pytest.raises(LogError, match=r"sample 37.*gyr_b holds NaN") as e:
+    with pytest.raises(LogError, match=r"sample index 37.*gyr_b holds NaN") as e:
         read_csv(path)
     assert str(path) in str(e.value)
     log = read_csv(path, ReadOptions(repair=True))
@@ -227,13 +227,13 @@ def test_partial_groups_and_bad_optional_cells(tmp_path: Path) -> None:
     with pytest.raises(LogError, match="magnetometer columns incomplete: mx, my present but mz missing"):
         read_csv(_write(tmp_path / "p.csv", [*HEADER, "mx", "my"], [r[:-1] for r in rows]))
     rows[12][8] = ""
-    with pytest.raises(LogError, match=r"sample 12.*magnetometer row is partly empty"):
+    with pytest.raises(LogError, match=r"sample index 12.*magnetometer row is partly empty"):
         read_csv(_write(tmp_path / "p2.csv", [*HEADER, "mx", "my", "mz"], rows))
     rows[12][8] = "abc"
-    with pytest.raises(LogError, match=r"sample 12.*column 'my': cannot parse 'abc'"):
+    with pytest.raises(LogError, match=r"sample index 12.*column 'my': cannot parse 'abc'"):
         read_csv(_write(tmp_path / "p3.csv", [*HEADER, "mx", "my", "mz"], rows))
     mv = [[*r, "2" if i == 5 else "1"] for i, r in enumerate(_good_rows(60))]
-    with pytest.raises(LogError, match=r"sample 5.*movement must be 0 or 1"):
+    with pytest.raises(LogError, match=r"sample index 5.*movement must be 0 or 1"):
         read_csv(_write(tmp_path / "p4.csv", [*HEADER, "movement"], mv))
     dup = [[*r, r[1]] for r in _good_rows(60)]
     with pytest.raises(LogError, match="columns 'gx' and 'GX' both give gx"):
@@ -311,8 +311,8 @@ def test_euroc_errors(tmp_path: Path) -> None:
     lines = gt.read_text().splitlines()
     lines[10], lines[11] = lines[11], lines[10]
     gt.write_text("\n".join(lines) + "\n")
-    with pytest.raises(LogError, match=r"state_groundtruth_estimate0/data\.csv, sample 10: ground-truth "
-                                       r"timestamps are not strictly increasing"):
+    with pytest.raises(LogError, match=r"state_groundtruth_estimate0/data\.csv, sample index 10: "
+                                       r"ground-truth timestamps are not strictly increasing"):
         read_euroc(tmp_path / "MH_01_easy")
 
 

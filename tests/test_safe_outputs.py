@@ -115,7 +115,8 @@ def _file_size_limit(nbytes: int):
 def test_a_failed_csv_write_keeps_the_old_file(tmp_path, capsys, m):
     log = write_csv(tmp_path / "log.csv", m)
     est, sidecar = tmp_path / "est.csv", tmp_path / "est.csv.config.toml"
-    assert _run(capsys, ["replay", log, "--out", est, "--rerun", "none", "-q"])[0] == 0  # also warms the kernel
+    # The first run also compiles the kernel, before any limit is set.
+    assert _run(capsys, ["replay", log, "--out", est, "--rerun", "none", "-q"])[0] == 0
     assert est.stat().st_size > 400_000
     est.write_bytes(OLD)
     sidecar.write_bytes(OLD)

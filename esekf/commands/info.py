@@ -212,7 +212,7 @@ def format_info(d: dict) -> str:
     if g["count"]:
         lines.append(
             f"gaps       {g['count']} longer than {g['threshold_periods']:g} periods, the first after "
-            f"sample {g['first_after_sample']}, the largest {g['largest_ms']:.3f} ms"
+            f"sample index {g['first_after_sample']}, the largest {g['largest_ms']:.3f} ms"
         )
     else:
         lines.append(f"gaps       none longer than {g['threshold_periods']:g} periods")

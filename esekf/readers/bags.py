@@ -359,14 +359,14 @@ def _clean_mag(t: np.ndarray, m: np.ndarray, repair: bool, repairs: list[Repair]
     if bad_v.any() and not repair:
         k = int(np.argmax(bad_v))
         raise LogError(f"magnetic field holds NaN or inf ({int(bad_v.sum())} message(s))", path=src,
-                       topic=topic, index=k, hint="pass repair=True / --repair to drop such samples")
+                       topic=topic, index=k, hint="pass --repair to drop such samples")
     keep = ~bad_v
     bad_t = np.zeros_like(keep)
     bad_t[keep] = find_bad_stamps(t[keep])
     if bad_t.any() and not repair:
         k = int(np.argmax(bad_t))
         raise LogError("magnetometer timestamp repeats or goes backwards", path=src, topic=topic, index=k,
-                       hint="pass repair=True / --repair to drop such samples")
+                       hint="pass --repair to drop such samples")
     drop = bad_v | bad_t
     if drop.any():
         idx = np.flatnonzero(drop)
@@ -400,7 +400,7 @@ def _truth(t: np.ndarray, floats: np.ndarray, frame_id: str, repair: bool, repai
     elif bad_q.any():
         k = int(np.argmax(bad_q))
         raise LogError(f"ground-truth orientation is not a unit quaternion (norm {norm[k]:.6g})", path=src,
-                       topic=topic, index=k, hint="pass repair=True / --repair to mark such samples unknown")
+                       topic=topic, index=k, hint="pass --repair to mark such samples unknown")
     try:
         return GroundTruth(t, q, frame_id=frame_id)
     except LogError as e:

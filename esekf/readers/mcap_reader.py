@@ -342,7 +342,7 @@ def _drop_bad(
                     path=path,
                     topic=topic,
                     index=int(idx[0]),
-                    hint="pass repair=True / --repair to drop such samples",
+                    hint="pass --repair to drop such samples",
                 )
             repairs.append(
                 Repair(
@@ -362,7 +362,7 @@ def _drop_bad(
                 path=path,
                 topic=topic,
                 index=k,
-                hint="pass repair=True / --repair to drop such samples",
+                hint="pass --repair to drop such samples",
             )
         repairs.append(
             Repair(

@@ -237,7 +237,7 @@ class McapFile:
         return self._error(
             f"truncated at byte {self.size}: the file ends inside {what}",
             hint=f"the recording was cut off; the records before byte {at} are complete: "
-            "pass repair=True / --repair to read those",
+            "pass --repair to read those",
         )
 
     def _read_summary(self) -> bool:
