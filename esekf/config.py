@@ -8,6 +8,7 @@ packs it, so the kernel never sees Python objects and K configurations stack int
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import asdict, dataclass, fields, replace
@@ -170,8 +171,9 @@ class FilterConfig:
         known = {f.name: f for f in fields(cls)}
         unknown = sorted(set(d) - set(known))
         if unknown:
+            named = ", ".join(k + _did_you_mean(k, known) for k in unknown)
             raise ValueError(
-                f"{source}: unknown parameter(s) {', '.join(unknown)}; known: {', '.join(known)}"
+                f"{source}: unknown parameter(s) {named}; `esekf config --default` lists them all"
             )
         clean = {}
         for k, v in d.items():
@@ -190,8 +192,18 @@ class FilterConfig:
         return FilterConfig.from_dict({**asdict(self), **{k: v for k, v in kw.items() if v is not None}})
 
 
+def _did_you_mean(word: str, choices) -> str:
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
 def load_config(path: str | Path) -> FilterConfig:
-    """Read a TOML file whose [filter] table holds FilterConfig fields (others are ignored)."""
+    """Read a TOML file of FilterConfig fields: a [filter] table, or the keys at the top level.
+
+    Anything else is an error, so that a typo never leaves a parameter silently at its
+    default: another table (``[filtr]``: "did you mean [filter]?"), or a key outside
+    [filter] (a parameter written above the table heading).
+    """
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -199,9 +211,24 @@ def load_config(path: str | Path) -> FilterConfig:
         raise ValueError(f"{path}: no such configuration file") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: not valid TOML ({e})") from None
-    table = data.get("filter", data if "filter" not in data and data else {})
+    tables = [k for k, v in data.items() if isinstance(v, dict) and k != "filter"]
+    if tables:
+        k = tables[0]
+        hint = " (did you mean [filter]?)" if _did_you_mean(k, ["filter"]) else ""
+        raise ValueError(f"{path}: unknown table [{k}]{hint}; the parameters go in [filter]")
+    if "filter" not in data:
+        return FilterConfig.from_dict(data, source=str(path))
+    table = data["filter"]
     if not isinstance(table, dict):
         raise ValueError(f"{path}: [filter] must be a table")
+    outside = [k for k in data if k != "filter"]
+    if outside:
+        k = outside[0]
+        where = "above the [filter] heading" if k in PARAM_INDEX else "outside [filter]"
+        raise ValueError(
+            f"{path}: {k} is {where}" + ("" if k in PARAM_INDEX else _did_you_mean(k, PARAM_NAMES))
+            + "; every parameter goes in the [filter] table"
+        )
     return FilterConfig.from_dict(table, source=str(path))
 
 

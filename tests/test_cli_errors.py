@@ -111,6 +111,17 @@ def test_bad_configuration_and_outputs(tmp_path, capsys, m):
         "unknown.toml",
         "unknown parameter(s) gyro_noise",
     )
+    _fails(capsys, ["config", "--config", tmp_path / "unknown.toml"], "(did you mean gyr_noise?)")
+    # A misspelt table or a parameter outside [filter] would otherwise leave it at its default.
+    (tmp_path / "typo.toml").write_text("[filtr]\nacc_noise = 0.5\n")
+    _fails(capsys, ["config", "--config", tmp_path / "typo.toml"], "[filtr] (did you mean [filter]?)")
+    (tmp_path / "above.toml").write_text("acc_noise = 0.5\n[filter]\nmag_noise = 0.1\n")
+    _fails(capsys, ["config", "--config", tmp_path / "above.toml"], "acc_noise is above the [filter] heading")
+    (tmp_path / "outside.toml").write_text("acc_nois = 0.5\n[filter]\nmag_noise = 0.1\n")
+    _fails(
+        capsys, ["replay", log, "--config", tmp_path / "outside.toml"], "acc_nois is outside [filter]",
+        "(did you mean acc_noise?)",
+    )
     (tmp_path / "broken.toml").write_text("[filter\n")
     _fails(capsys, ["replay", log, "--config", tmp_path / "broken.toml"], "broken.toml", "not valid TOML")
     (tmp_path / "neg.toml").write_text("[filter]\nacc_noise = -1.0\n")
