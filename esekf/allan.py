@@ -19,7 +19,11 @@ import numpy as np
 
 from esekf.config import FilterConfig
 
-__all__ = ["AllanResult", "NoiseFit", "allan_deviation", "analyse", "fit_noise"]
+__all__ = ["SPAN_PER_TAU", "AllanResult", "NoiseFit", "allan_deviation", "analyse", "fit_noise"]
+
+# A figure read at tau needs a span of about this many taus to be trusted (see
+# AllanResult.short_span_figures).
+SPAN_PER_TAU = 9.0
 
 
 def allan_deviation(x: np.ndarray, rate_hz: float, n_taus: int = 60) -> tuple[np.ndarray, np.ndarray]:
@@ -50,6 +54,7 @@ class NoiseFit:
     bias_instability: float  # B: unit, from the curve's minimum (0 if it has none)
     bias_instability_tau: float  # s, where the minimum is
     random_walk: float  # K: unit/s/sqrt(Hz) (rate / acceleration random walk); nan if not seen
+    random_walk_tau: float = float("nan")  # s, the middle (geometric) of the taus K is read from
 
 
 def fit_noise(taus: np.ndarray, adev: np.ndarray) -> NoiseFit:
@@ -69,7 +74,8 @@ def fit_noise(taus: np.ndarray, adev: np.ndarray) -> NoiseFit:
     b = float(adev[i_min] / 0.664) if inner else 0.0
     rrw = np.flatnonzero((np.abs(slope - 0.5) < 0.2) & (np.arange(adev.size) > i_min))
     k = float(np.exp(np.median(la[rrw] - 0.5 * lt[rrw] + 0.5 * np.log(3.0)))) if rrw.size else float("nan")
-    return NoiseFit(density, b, float(taus[i_min]) if inner else float("nan"), k)
+    k_tau = float(np.exp(np.median(lt[rrw]))) if rrw.size else float("nan")
+    return NoiseFit(density, b, float(taus[i_min]) if inner else float("nan"), k, k_tau)
 
 
 @dataclass(frozen=True)
@@ -100,6 +106,23 @@ class AllanResult:
             bs = [(f.bias_instability, f.bias_instability_tau) for f in self.gyr if f.bias_instability > 0]
             k = float(np.mean([b / np.sqrt(t) for b, t in bs])) if bs else base.gyr_bias_rw
         return base.with_overrides(gyr_noise=n, gyr_bias_rw=k, zru_noise=n * np.sqrt(self.rate_hz))
+
+    def short_span_figures(self, clusters: float = SPAN_PER_TAU) -> list[str]:
+        """The figures read at a tau longer than the span / ``clusters``.
+
+        At tau the span holds only span / tau independent stretches, and the deviation's
+        relative uncertainty is about 1 / sqrt(2 (span / tau - 1)): some 25 % with 9, more
+        beyond. The white-noise density is read at the shortest taus and is never listed.
+        """
+        limit = self.duration_s / clusters
+        out = []
+        for name, fits in (("gyro", self.gyr), ("accel", self.acc)):
+            for axis, f in zip("xyz", fits, strict=True):
+                if f.bias_instability and f.bias_instability_tau > limit:
+                    out.append(f"{name} {axis} bias instability (read at tau {f.bias_instability_tau:.3g} s)")
+                if np.isfinite(f.random_walk) and f.random_walk_tau > limit:
+                    out.append(f"{name} {axis} random walk (read at tau {f.random_walk_tau:.3g} s)")
+        return out
 
     def report(self) -> str:
         lines = [f"Allan deviation of {self.duration_s:.1f} s at {self.rate_hz:.2f} Hz"]

@@ -14,6 +14,7 @@ from esekf.commands.common import (
     effective_config,
     read_one,
     refuse_overwriting,
+    warn,
 )
 from esekf.writers.atomic import atomic_output, atomic_outputs
 
@@ -46,6 +47,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--plot", metavar="FILE.png", help="Allan deviation plot (default: next to --out)")
 
 
+def _warn_short_span(path: str, res) -> None:
+    """Name the figures read at taus the span is too short for (and gyr_bias_rw if it is one)."""
+    import numpy as np
+
+    from esekf.allan import SPAN_PER_TAU
+
+    figures = res.short_span_figures()
+    if not figures:
+        return
+    # gyr_bias_rw comes from the gyro's random walk where one is seen, else its bias instability.
+    source = "random walk" if any(np.isfinite(f.random_walk) for f in res.gyr) else "bias instability"
+    feeds = any(f.startswith("gyro") and source in f for f in figures)
+    warn(
+        f"{path}: the span ({res.duration_s:.1f} s) is too short for "
+        + ", ".join(figures)
+        + f": a figure read at tau needs about {SPAN_PER_TAU:g} tau of log, so these are unreliable"
+        + ("; so is gyr_bias_rw, which is written from them" if feeds else "")
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from esekf.allan import analyse, plot
 
@@ -64,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = res.config(effective_config(args))
     report = res.report()
     print(report)
+    _warn_short_span(args.log, res)
     print(
         f"filter: gyr_noise {cfg.gyr_noise:.3g} rad/s/sqrt(Hz), gyr_bias_rw {cfg.gyr_bias_rw:.3g} "
         f"rad/s^2/sqrt(Hz), zru_noise {cfg.zru_noise:.3g} rad/s"
