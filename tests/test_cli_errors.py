@@ -213,3 +213,25 @@ def test_missing_rerun_sdk_is_a_clear_message(tmp_path, capsys, m, monkeypatch):
     _fails(capsys, ["replay", log], "needs rerun-sdk", "--rerun none")
     rc = main(["replay", str(log), "--rerun", "none", "-q"])  # the rest works without it
     assert rc == 0
+
+
+def test_a_closed_stdout_is_not_an_error(tmp_path, m):
+    """`esekf evaluate ... | head`: the reader goes away; the command stops quietly with the
+    code of a SIGPIPE death, as Unix tools do, without "Broken pipe" or a traceback."""
+    import os
+    import subprocess
+
+    from cli_logs import CLI, cli_env
+
+    log = write_broad_mat(tmp_path / "trial.mat", m)
+    for argv in (["config", "--default"], ["evaluate", str(log), "-q"]):
+        r, w = os.pipe()
+        os.close(r)  # the reader is gone before the first write
+        try:
+            p = subprocess.run(
+                [*CLI, *argv], cwd=tmp_path, env=cli_env(), stdout=w, stderr=subprocess.PIPE, text=True,
+                timeout=120,
+            )
+        finally:
+            os.close(w)
+        assert p.returncode == 141 and p.stderr == "", (argv, p.returncode, p.stderr)
