@@ -13,6 +13,8 @@ Read IN with the same readers and checks as `esekf replay` and write OUT, an MCA
 ROS 2 messages: sensor_msgs/msg/Imu on /imu, sensor_msgs/msg/MagneticField (tesla) on /mag,
 geometry_msgs/msg/QuaternionStamped ground truth on /ground_truth and the movement mask as
 std_msgs/msg/Bool on /movement, which Foxglove, rosbags and mcap-ros2-support open.
+OUT appears whole or not at all (an interrupted run leaves what was there before); OUT
+may not be IN.
 """
 
 

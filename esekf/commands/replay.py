@@ -32,6 +32,8 @@ log's movement mask where ground truth is valid) when the log has ground truth.
 By default the run is saved as ./<log name>.rrd, which `rerun FILE.rrd` opens. The
 effective configuration goes into every output (the .rrd's /config, the MCAP's metadata
 "esekf.config", the CSV's sidecar FILE.csv.config.toml), with the command that made it.
+Outputs appear whole or not at all: a run that fails or is interrupted leaves what was
+there before. An output that is one of the inputs (the log, --config) is refused.
 """
 EPILOG = """\
 CSV columns: t_s,qw,qx,qy,qz (seconds; Hamilton, scalar first, sensor to reference), then
@@ -210,10 +212,9 @@ def run(args: argparse.Namespace) -> int:
                 f"Rerun: dense series keep every {decimate}th sample ({len(log)} samples; "
                 "--decimate 1 keeps all)"
             )
-        with contextlib.ExitStack() as stack:
-            # A saved recording is written to a temporary file, renamed once it is closed.
-            sink = str(stack.enter_context(atomic_output(rrd))) if rrd is not None else target
-            rec = ro.open_recording(mode, sink, bp)
+        # A saved recording goes to a temporary file, renamed once it is flushed and closed.
+        with atomic_output(rrd) if rrd is not None else contextlib.nullcontext(target) as sink:
+            rec = ro.open_recording(mode, None if sink is None else str(sink), bp)
             try:
                 with Progress("rerun", enabled=not args.quiet) as bar:
                     ro.send_replay(
