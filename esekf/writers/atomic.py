@@ -38,17 +38,17 @@ def atomic_outputs(paths: Sequence[str | Path]) -> Iterator[list[Path]]:
     naming its destination, the file the user asked for.
     """
     # A symbolic link at the destination stays a link: the file it points to is replaced.
-    finals = [Path(os.path.realpath(p)) if Path(p).is_symlink() else Path(p) for p in paths]
+    given = [Path(p) for p in paths]
+    finals = [Path(os.path.realpath(p)) if p.is_symlink() else p for p in given]
     temps = [_temp_for(p) for p in finals]
     try:
         try:
             yield temps
         except OSError as e:
             # A failed write() names no file: the temporary file written last is the one.
-            pairs = list(zip(finals, temps, strict=True))
-            for final, temp in reversed(pairs):
+            for name, temp in reversed(list(zip(given, temps, strict=True))):
                 if Path(e.filename) == temp if e.filename is not None else temp.exists():
-                    raise OSError(e.errno, e.strerror, str(final)) from None
+                    raise OSError(e.errno, e.strerror, str(name)) from None
             raise
         for final, temp in zip(finals, temps, strict=True):
             if temp.exists():
