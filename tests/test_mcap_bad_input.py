@@ -265,7 +265,7 @@ def test_unfilled_header_stamps(tmp_path):
     write_imu(path, np.zeros(N, np.int64), gyr, acc, log_time=t)
     with pytest.raises(LogError, match="every header stamp is 0") as e:
         read_log(path)
-    assert "stamp='log'" in str(e.value)
+    assert "--stamp log" in str(e.value) and "stamp='log'" not in str(e.value)
     assert np.array_equal(read_log(path, stamp="log").t_ns, t)
 
 

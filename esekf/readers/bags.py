@@ -128,7 +128,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         t = decoded[topic.name][0]
         if not t.any():
             raise LogError("every header stamp is zero", path=src, topic=topic.name,
-                           hint="use the recorder's log time: --stamp log (stamp='log')")
+                           hint="use the recorder's log time: --stamp log")
         return t
 
     t_imu = stamps(imu)
@@ -145,7 +145,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
             raise LogError(
                 f"magnetometer stamps ({t_mag[0]} .. {t_mag[-1]} ns) do not overlap the IMU's "
                 f"({t_imu.min()} .. {t_imu.max()} ns)", path=src, topic=mag.name,
-                hint="the topics use different clocks? try --stamp log, or mag_topic=''",
+                hint="the topics use different clocks? try --stamp log, or --mag-topic ''",
             )
         mag_b, mag_new = align_mag(t_imu, t_mag, m_ut)
 

@@ -316,7 +316,7 @@ def _times(data: TopicData, options: ReadOptions, notes: dict[str, str], path: s
             f"every header stamp is {int(t[0])} ns: the publisher did not fill them",
             path=path,
             topic=data.topic,
-            hint="read log times instead: stamp='log' / --stamp log",
+            hint="read log times instead: --stamp log",
         )
     return t
 
