@@ -204,3 +204,37 @@ def test_atomic_output_keeps_links_and_modes(tmp_path):
     assert link.is_symlink() and target.read_bytes() == b"new\n"
     assert stat.S_IMODE(target.stat().st_mode) == 0o640
     assert _leftovers(tmp_path) == []
+
+
+def test_ctrl_c_during_convert_keeps_the_old_file(tmp_path):
+    """A real SIGINT to a real process, sent once the new file has started to be written
+    (a temporary file appears, or, written in place, the old file changes)."""
+    import signal
+    import subprocess
+    import time
+
+    from cli_logs import CLI, cli_env
+
+    log = write_csv(tmp_path / "big.csv", motion(n=60_000, seed=4))
+    out = tmp_path / "out.mcap"
+    out.write_bytes(OLD)
+    p = subprocess.Popen(
+        [*CLI, "convert", str(log), str(out), "--compression", "none"],
+        cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+    def writing() -> bool:
+        return bool(_leftovers(tmp_path)) or out.read_bytes() != OLD
+
+    try:
+        deadline = time.monotonic() + 300
+        while not writing() and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert writing() and p.poll() is None, "the process ended before writing"
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130 and err.strip().splitlines()[-1] == "esekf: interrupted", err
+    assert out.read_bytes() == OLD and _leftovers(tmp_path) == []
