@@ -6,14 +6,17 @@ the DevTools protocol, spoken through a pipe (``--remote-debugging-pipe``), so n
 beyond the standard library, the ``rerun`` command and Chromium is needed (Debian:
 ``apt-get install chromium``). Chromium's one-shot ``--screenshot`` would capture the
 loading page: the viewer needs tens of seconds to start with software rendering, so this
-script waits until two screenshots a few seconds apart are identical. The web viewer
+script waits until two screenshots a few seconds apart are identical. The viewer's welcome
+page is still too, while the recording is being streamed in: on a busy machine, where that
+takes minutes, pass a longer --min-wait (the docs/ screenshot needed 240 s). The web viewer
 draws tens of thousands of time-series *points* very slowly in software; lines are fast
 (esekf's recordings use lines only).
 
 The screenshot in docs/ was made with
 
     PYTHONPATH=. python -m esekf.cli replay                      # ./broad_01_...rrd
-    python scripts/render_rrd.py broad_01_undisturbed_slow_rotation_A.rrd docs/replay.png --colors 128
+    python scripts/render_rrd.py broad_01_undisturbed_slow_rotation_A.rrd docs/replay.png --colors 128 \
+        --min-wait 240 --max-wait 600
 """
 
 from __future__ import annotations
