@@ -64,19 +64,22 @@ def test_bad_samples_and_timestamps(tmp_path, capsys, m):
     gyr = m.gyr.copy()
     gyr[10, 1] = np.nan
     nan = write_csv(tmp_path / "nan.csv", m, gyr=gyr)
-    _fails(capsys, ["replay", nan], "nan.csv", "sample 10", "NaN", "--repair")
+    # The sample is named by its 0-based index, said so; the hint in the command line's words.
+    _, err = _fails(capsys, ["replay", nan], "nan.csv", "sample index 10", "NaN", "pass --repair to")
+    assert "=True" not in err
     t = m.t_ns.copy()
     t[20] = t[18]
-    _fails(
-        capsys, ["replay", write_csv(tmp_path / "back.csv", m, t_ns=t)], "back.csv", "sample 20", "backwards"
-    )
+    back = write_csv(tmp_path / "back.csv", m, t_ns=t)
+    _fails(capsys, ["replay", back], "back.csv", "sample index 20", "backwards")
     t = m.t_ns.copy()
     t[30] = t[29]
-    _fails(capsys, ["replay", write_csv(tmp_path / "rep.csv", m, t_ns=t)], "rep.csv", "sample 30", "repeats")
+    rep = write_csv(tmp_path / "rep.csv", m, t_ns=t)
+    _fails(capsys, ["replay", rep], "rep.csv", "sample index 30", "repeats")
     t = m.t_ns.copy()
     t[500:] += 2_000_000_000
     gap = write_csv(tmp_path / "gap.csv", m, t_ns=t)
-    _fails(capsys, ["replay", gap], "gap.csv", "sample 500", "jump", "--allow-gaps")
+    _, err = _fails(capsys, ["replay", gap], "gap.csv", "sample index 500", "jump", "pass --allow-gaps to")
+    assert "after sample index 499" in err and "=True" not in err
 
 
 def test_implausible_units(tmp_path, capsys, m):
@@ -124,6 +127,17 @@ def test_bad_configuration_and_outputs(tmp_path, capsys, m):
         "unknown.toml",
         "unknown parameter(s) gyro_noise",
     )
+    _fails(capsys, ["config", "--config", tmp_path / "unknown.toml"], "(did you mean gyr_noise?)")
+    # A misspelt table or a parameter outside [filter] would otherwise leave it at its default.
+    (tmp_path / "typo.toml").write_text("[filtr]\nacc_noise = 0.5\n")
+    _fails(capsys, ["config", "--config", tmp_path / "typo.toml"], "[filtr] (did you mean [filter]?)")
+    (tmp_path / "above.toml").write_text("acc_noise = 0.5\n[filter]\nmag_noise = 0.1\n")
+    _fails(capsys, ["config", "--config", tmp_path / "above.toml"], "acc_noise is above the [filter] heading")
+    (tmp_path / "outside.toml").write_text("acc_nois = 0.5\n[filter]\nmag_noise = 0.1\n")
+    _fails(
+        capsys, ["replay", log, "--config", tmp_path / "outside.toml"], "acc_nois is outside [filter]",
+        "(did you mean acc_noise?)",
+    )
     (tmp_path / "broken.toml").write_text("[filter\n")
     _fails(capsys, ["replay", log, "--config", tmp_path / "broken.toml"], "broken.toml", "not valid TOML")
     (tmp_path / "neg.toml").write_text("[filter]\nacc_noise = -1.0\n")
@@ -133,10 +147,7 @@ def test_bad_configuration_and_outputs(tmp_path, capsys, m):
     _fails(
         capsys, ["replay", log, "--config", tmp_path / "none.toml"], "none.toml", "no such configuration file"
     )
-    _fails(capsys, ["replay", log, "--out", tmp_path / "est.txt"], "est.txt", "must end in .csv or .mcap")
     _fails(capsys, ["replay", log, "--out", tmp_path / "no" / "dir" / "est.csv"], "no such folder")
-    _fails(capsys, ["replay", log, "--rerun", "save", tmp_path / "x.mp4"], "must end in .rrd")
-    _fails(capsys, ["convert", log, tmp_path / "out.bag"], "out.bag", "must end in .mcap")
     _fails(
         capsys,
         ["evaluate", write_csv(tmp_path / "notruth.csv", m, truth=False)],
@@ -163,6 +174,20 @@ def test_unreachable_viewers(tmp_path, capsys, m, monkeypatch):
 
 def test_bad_usage_is_exit_code_2(tmp_path, capsys):
     _fails(capsys, ["replay", "--rerun", "bogus"], "unknown mode 'bogus'", code=2)
+    # Unsupported output names are usage errors that name the supported extensions.
+    log = tmp_path / "log.csv"
+    _, err = _fails(capsys, ["replay", log, "--out", tmp_path / "e.txt"], "e.txt", ".csv or .mcap", code=2)
+    assert "usage: esekf replay" in err
+    _fails(capsys, ["replay", log, "--rerun", "save", tmp_path / "x.mp4"], "must end in .rrd", code=2)
+    _, err = _fails(capsys, ["convert", log, tmp_path / "out.bag"], "out.bag", "must end in .mcap", code=2)
+    assert "usage: esekf convert" in err
+    _fails(capsys, ["allan", log, "--out", tmp_path / "noise.txt"], "must end in .toml", code=2)
+    _fails(capsys, ["tune", log, "--out", tmp_path / "best.json"], "must end in .toml", code=2)
+    # An unknown option gets the subcommand's usage, not the top-level one.
+    commands = (("replay",), ("info", log), ("evaluate", log), ("convert", log, "o.mcap"), ("tune", log))
+    for cmd, *rest in commands:
+        _, err = _fails(capsys, [cmd, "--bogus", *rest], "unrecognized arguments: --bogus", code=2)
+        assert f"usage: esekf {cmd} " in err and "{replay,info" not in err
     _fails(capsys, ["replay", "--realtime", "-3"], "speed must be positive", code=2)
     _fails(capsys, ["replay", "--convention", "euler"], "invalid choice", code=2)
     _fails(capsys, ["evaluate"], "required", code=2)
@@ -190,7 +215,7 @@ def test_real_process_exit_codes(tmp_path, m):
     write_csv(tmp_path / "inf.csv", m, gyr=gyr)
     p = run_cli(["info", "inf.csv"], cwd=tmp_path)
     # info still describes the log (read leniently) but fails the strict check.
-    assert p.returncode == 1 and "sample 5" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 1 and "sample index 5" in p.stderr and "Traceback" not in p.stderr
     assert "imu        " in p.stdout and "lenient    dropped 1 sample(s)" in p.stdout
     p = run_cli(["replay", "--6d", "--rerun"], cwd=tmp_path)
     assert p.returncode == 2 and "usage: esekf replay" in p.stderr
@@ -204,3 +229,25 @@ def test_missing_rerun_sdk_is_a_clear_message(tmp_path, capsys, m, monkeypatch):
     _fails(capsys, ["replay", log], "needs rerun-sdk", "--rerun none")
     rc = main(["replay", str(log), "--rerun", "none", "-q"])  # the rest works without it
     assert rc == 0
+
+
+def test_a_closed_stdout_is_not_an_error(tmp_path, m):
+    """`esekf evaluate ... | head`: the reader goes away; the command stops quietly with the
+    code of a SIGPIPE death, as Unix tools do, without "Broken pipe" or a traceback."""
+    import os
+    import subprocess
+
+    from cli_logs import CLI, cli_env
+
+    log = write_broad_mat(tmp_path / "trial.mat", m)
+    for argv in (["config", "--default"], ["evaluate", str(log), "-q"]):
+        r, w = os.pipe()
+        os.close(r)  # the reader is gone before the first write
+        try:
+            p = subprocess.run(
+                [*CLI, *argv], cwd=tmp_path, env=cli_env(), stdout=w, stderr=subprocess.PIPE, text=True,
+                timeout=120,
+            )
+        finally:
+            os.close(w)
+        assert p.returncode == 141 and p.stderr == "", (argv, p.returncode, p.stderr)

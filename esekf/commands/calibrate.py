@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from esekf.commands.common import BadInput, add_read_arguments, command_line, read_one, warn
+from esekf.commands.common import (
+    BadInput,
+    add_read_arguments,
+    command_line,
+    read_one,
+    refuse_overwriting,
+    warn,
+)
+from esekf.writers.atomic import atomic_output
 
 HELP = "read a sensor's calibration and noise off its logs (no ground truth) into a profile for --config"
 DESCRIPTION = """\
@@ -34,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
     from esekf.calibrate import calibrate
 
     if args.out and not args.out.endswith(".toml"):
-        raise BadInput(f"--out {args.out}: the file name must end in .toml")
+        args._subparser.error(f"--out {args.out}: the file name must end in .toml")
+    if args.out:
+        refuse_overwriting([("--out", Path(args.out))], list(args.logs))
     args.config = None  # the raw samples are what is calibrated
     logs = [read_one(path, args) for path in args.logs]
     try:
@@ -59,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         lines.pop(1)
     text += "\n" + "\n".join(lines) + "\n"
     if args.out:
-        Path(args.out).write_text(text)
+        with atomic_output(args.out) as tmp:
+            tmp.write_text(text)
         print(f"wrote {args.out}; use it with --config {args.out}")
     else:
         print(text, end="")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from esekf.commands.common import BadInput, add_read_arguments, read_options, warn
+from esekf.commands.common import BadInput, add_read_arguments, read_options, refuse_overwriting, warn
 
 HELP = "convert any supported log to an MCAP of ROS 2 messages (IMU, magnetic field, ground truth)"
 DESCRIPTION = """\
@@ -13,6 +13,8 @@ Read IN with the same readers and checks as `esekf replay` and write OUT, an MCA
 ROS 2 messages: sensor_msgs/msg/Imu on /imu, sensor_msgs/msg/MagneticField (tesla) on /mag,
 geometry_msgs/msg/QuaternionStamped ground truth on /ground_truth and the movement mask as
 std_msgs/msg/Bool on /movement, which Foxglove, rosbags and mcap-ros2-support open.
+OUT appears whole or not at all (an interrupted run leaves what was there before); OUT
+may not be IN.
 """
 
 
@@ -34,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     if out.suffix.lower() != ".mcap":
-        raise BadInput(f"{out}: the output file name must end in .mcap")
+        args._subparser.error(f"OUT {out}: the output file name must end in .mcap")
+    refuse_overwriting([("OUT", out)], [args.input])
     try:
         log = convert(args.input, out, read_options(args), compression=args.compression)
     except ValueError as e:

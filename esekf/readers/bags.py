@@ -149,7 +149,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         t = decoded[topic.name][0]
         if not t.any():
             raise LogError("every header stamp is zero", path=src, topic=topic.name,
-                           hint="use the recorder's log time: --stamp log (stamp='log')")
+                           hint="use the recorder's log time: --stamp log")
         return t
 
     t_imu = stamps(imu)
@@ -168,7 +168,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
             raise LogError(
                 f"magnetometer stamps ({t_mag[0]} .. {t_mag[-1]} ns) do not overlap the IMU's "
                 f"({t_imu.min()} .. {t_imu.max()} ns)", path=src, topic=mag.name,
-                hint="the topics use different clocks? try --stamp log, or mag_topic=''",
+                hint="the topics use different clocks? try --stamp log, or --mag-topic ''",
             )
         mag_b, mag_new = align_mag(t_imu, t_mag, m_ut)
 
@@ -434,14 +434,14 @@ def _clean_mag(t: np.ndarray, m: np.ndarray, repair: bool, repairs: list[Repair]
     if bad_v.any() and not repair:
         k = int(np.argmax(bad_v))
         raise LogError(f"magnetic field holds NaN or inf ({int(bad_v.sum())} message(s))", path=src,
-                       topic=topic, index=k, hint="pass repair=True / --repair to drop such samples")
+                       topic=topic, index=k, hint="pass --repair to drop such samples")
     keep = ~bad_v
     bad_t = np.zeros_like(keep)
     bad_t[keep] = find_bad_stamps(t[keep])
     if bad_t.any() and not repair:
         k = int(np.argmax(bad_t))
         raise LogError("magnetometer timestamp repeats or goes backwards", path=src, topic=topic, index=k,
-                       hint="pass repair=True / --repair to drop such samples")
+                       hint="pass --repair to drop such samples")
     drop = bad_v | bad_t
     if drop.any():
         idx = np.flatnonzero(drop)

@@ -318,7 +318,7 @@ def _times(data: TopicData, options: ReadOptions, notes: dict[str, str], path: s
             f"every header stamp is {int(t[0])} ns: the publisher did not fill them",
             path=path,
             topic=data.topic,
-            hint="read log times instead: stamp='log' / --stamp log",
+            hint="read log times instead: --stamp log",
         )
     return t
 
@@ -344,7 +344,7 @@ def _drop_bad(
                     path=path,
                     topic=topic,
                     index=int(idx[0]),
-                    hint="pass repair=True / --repair to drop such samples",
+                    hint="pass --repair to drop such samples",
                 )
             repairs.append(
                 Repair(
@@ -364,7 +364,7 @@ def _drop_bad(
                 path=path,
                 topic=topic,
                 index=k,
-                hint="pass repair=True / --repair to drop such samples",
+                hint="pass --repair to drop such samples",
             )
         repairs.append(
             Repair(

@@ -230,7 +230,7 @@ def ground_truth(
             path=src,
             topic=topic,
             index=k,
-            hint="pass repair=True / --repair to mark such samples unknown",
+            hint="pass --repair to mark such samples unknown",
         )
     try:
         return GroundTruth(t, q, frame_id=frame_id)
