@@ -13,6 +13,9 @@ Conventions, fixed here for the whole package:
 Construction validates everything (shapes, finiteness, time order, gaps, units) and
 raises :class:`esekf.errors.LogError` naming the file, topic and sample index. Repairs
 (dropping bad samples) happen only in :func:`make_log` when asked, and are recorded.
+``notices`` are what a reader could read but must not pass over in silence (an unfinished
+recording, indexes that disagree with the data, counts that do not match): every command
+prints them.
 """
 
 from __future__ import annotations
@@ -94,6 +97,7 @@ class ImuLog:
     provenance: dict[str, str] = field(default_factory=dict)
     repairs: tuple[Repair, ...] = ()
     policy: LogPolicy = field(default_factory=LogPolicy)
+    notices: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         where = {"path": self.source, "topic": self.topic}
@@ -201,6 +205,7 @@ class ImuLog:
             provenance=dict(self.provenance),
             repairs=self.repairs,
             policy=self.policy,
+            notices=self.notices,
         )
 
     def without_mag(self) -> ImuLog:
@@ -209,7 +214,7 @@ class ImuLog:
             t_ns=self.t_ns, gyr_b=self.gyr_b, acc_b=self.acc_b, truth=self.truth,
             score_mask=self.score_mask, frame_id=self.frame_id, name=self.name,
             source=self.source, topic=self.topic, provenance=dict(self.provenance),
-            repairs=self.repairs, policy=self.policy,
+            repairs=self.repairs, policy=self.policy, notices=self.notices,
         )
 
 

@@ -69,6 +69,7 @@ class RunSummary:
     bias_sigma_dps: tuple[float, float, float]
     scores: Scores | None
     filter_s: float
+    notices: tuple[str, ...] = ()
 
     def as_dict(self) -> dict:
         d = {
@@ -81,6 +82,7 @@ class RunSummary:
             "final_bias_dps": list(self.bias_dps),
             "final_bias_sigma_dps": list(self.bias_sigma_dps),
             "filter_s": self.filter_s,
+            "notices": list(self.notices),
         }
         d["errors"] = None if self.scores is None else self.scores.as_dict()
         return d
@@ -100,6 +102,7 @@ def summarize(log: ImuLog, results: Results, scores: Scores | None = None) -> Ru
         bias_sigma_dps=(float(s[0]), float(s[1]), float(s[2])),
         scores=scores,
         filter_s=results.elapsed_s,
+        notices=tuple(log.notices),
     )
 
 
@@ -112,6 +115,7 @@ def format_summary(log: ImuLog, results: Results, summary: RunSummary, outputs: 
         f"samples    {summary.samples} over {summary.duration_s:.2f} s at {summary.rate_hz:.2f} Hz"
         + ("" if not log.has_mag else f", magnetometer {int(np.count_nonzero(log.mag_new))}")
         + ("" if log.truth is None else f", ground truth {int(np.count_nonzero(log.truth.valid))}"),
+        *(f"notice     {n}" for n in log.notices),
         f"filter     {'6D' if summary.six_d else '9D'}, {cfg.convention}/{cfg.error} error, "
         + (f"smoothed ({results.meta['smoothed']}), " if "smoothed" in results.meta else "")
         + f"{summary.filter_s:.3f} s",

@@ -114,12 +114,14 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
 
 
 def read_one(path: str | Path, args: argparse.Namespace) -> ImuLog:
-    """Read a log with the command's options; repairs made on request go to stderr."""
+    """Read a log with the command's options; repairs made on request and notices go to stderr."""
     from esekf.readers import read_log
 
     log = read_log(path, read_options(args))
     for r in log.repairs:
         warn(f"{path}: repaired: {r}")
+    for n in log.notices:
+        warn(f"{path}: notice: {n}")
     return log
 
 

@@ -45,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
         raise BadInput(str(e)) from None
     for r in log.repairs:
         warn(f"{args.input}: repaired: {r}")
+    for n in log.notices:
+        warn(f"{args.input}: notice: {n}")
     if not args.quiet:
         parts = [f"{len(log)} IMU samples ({log.duration_s:.2f} s at {log.rate_hz:.2f} Hz)"]
         if log.has_mag:

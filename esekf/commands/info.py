@@ -50,7 +50,13 @@ def run(args: argparse.Namespace) -> int:
         except LogError:
             raise e from None
     info = describe(path, fmt, log)
-    info["check"] = "ok" if strict_error is None else str(strict_error)
+    if strict_error is not None:
+        info["check"] = str(strict_error)
+    elif log.notices:
+        # Read, but not as the file says it should be: not "ok".
+        info["check"] = f"not clean: {len(log.notices)} notice(s) above"
+    else:
+        info["check"] = "ok"
     if args.json:
         json.dump(info, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -131,6 +137,7 @@ def describe(path: Path, fmt: str, log) -> dict:
         d["score_mask"] = {"samples": int(np.count_nonzero(log.score_mask))}
     d["provenance"] = dict(log.provenance or {})
     d["repairs"] = [str(r) for r in log.repairs]
+    d["notices"] = list(log.notices)
     return d
 
 
@@ -251,5 +258,7 @@ def format_info(d: dict) -> str:
         lines.append(f"  {k}: {v}")
     for r in d["repairs"]:
         lines.append(f"lenient    {r}")
+    for n in d.get("notices", ()):
+        lines.append(f"notice     {n}")
     lines.append(f"check      {d['check']}")
     return "\n".join(lines) + "\n"

@@ -4,8 +4,15 @@ The IMU topic (and the magnetometer, ground-truth and ``/movement`` topics where
 is chosen by :mod:`esekf.readers.mcap_topics`; messages are located chunk by chunk through
 the file's indexes (:mod:`esekf.readers.mcap_records`), decoded with numpy where their
 layout is fixed (:mod:`esekf.readers.cdr_imu`) and through the official decoders
-otherwise (:mod:`esekf.readers.mcap_decode`). Messages are taken in file order, so a
-timestamp that goes backwards is seen (and refused by :class:`ImuLog`), not sorted away.
+otherwise (:mod:`esekf.readers.mcap_decode`). Each topic's messages are taken in log-time
+order, ties in file order, as the official reader's ``log_time_order=True`` gives them (the
+specification lets chunks lie in any order); a header stamp that goes backwards is still
+seen (and refused by :class:`ImuLog`), not sorted away.
+
+What the file says it holds is checked against what was read: a file without its footer
+(an unfinished recording), message indexes that had to be bypassed, or a count that
+differs from the Statistics record's become ``notices`` on the log, which every command
+prints.
 
 Units: ``sensor_msgs/MagneticField`` is in tesla and is converted to microtesla here. The
 magnetometer usually has its own rate; it is put on the IMU timeline the way ImuLog wants
@@ -261,8 +268,8 @@ def read_topic(mf: McapFile, info: TopicInfo, path: str, *, threads: int | None 
         assert values is not None
         return finish(batch, values, frames, fidx, n_fast, n_slow, used)
 
-    count = None if mf.counts is None else sum(mf.counts.get(c, 0) for c in info.channel_ids)
-    out = _Columns(fm, count or 4096)
+    # Presized from the indexes, never from the Statistics record, whose counts are unchecked.
+    out = _Columns(fm, mf.expected_count(info.channel_ids) or 4096)
     frame_ids: list[str] = []
     frame_index: dict[str, int] = {}
     n_fast = n_slow = 0
@@ -288,6 +295,7 @@ def read_topic(mf: McapFile, info: TopicInfo, path: str, *, threads: int | None 
                 e.problem, path=path, topic=info.topic, index=out.n + e.index, hint=e.hint
             ) from None
         raise
+    _log_time_order(out)
     frame_order = frame_ids
     if len(frame_ids) > 1:
         # Distinct frame ids in order of first appearance in the topic.
@@ -305,6 +313,43 @@ def read_topic(mf: McapFile, info: TopicInfo, path: str, *, threads: int | None 
         used,
         counted,
     )
+
+
+def _log_time_order(out: _Columns) -> None:
+    """Put the rows in log-time order, stably (a no-op for the usual file in time order)."""
+    lt = out.get("log_time")
+    if lt.size < 2 or bool(np.all(lt[1:] >= lt[:-1])):
+        return
+    order = np.argsort(lt, kind="stable")
+    for key, arr in out.arrays.items():
+        out.arrays[key] = arr[: out.n][order]
+
+
+def _completeness(mf: McapFile, topics: list[tuple[TopicInfo, TopicData]]) -> list[str]:
+    """Notices where the file is incomplete or its counts disagree with what was read."""
+    notices = []
+    if mf.unfinished:
+        total = sum(mf.counts.values()) if mf.counts else 0
+        imu_info, imu = topics[0]
+        promised = ""
+        if mf.stated and all(c in mf.stated for c in imu_info.channel_ids):
+            promised = f"; its statistics promised {sum(mf.stated[c] for c in imu_info.channel_ids)}"
+        notices.append(
+            f"unfinished recording: {total} messages recovered ({len(imu)} on {imu.topic}{promised}), "
+            + mf.unfinished
+        )
+    notices += mf.notices
+    if mf.stated is not None and not mf.unfinished:
+        for info, data in topics:
+            if not all(c in mf.stated for c in info.channel_ids):
+                continue
+            said = sum(mf.stated[c] for c in info.channel_ids)
+            if said != len(data):
+                notices.append(
+                    f"the file's Statistics record counts {said} messages on {info.topic}, "
+                    f"the file holds {len(data)}"
+                )
+    return notices
 
 
 def _times(data: TopicData, options: ReadOptions, notes: dict[str, str], path: str) -> np.ndarray:
@@ -422,6 +467,10 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         mag = read_topic(mf, choice.mag, src) if choice.mag else None
         truth = read_topic(mf, choice.truth, src) if choice.truth else None
         movement = read_topic(mf, choice.movement, src) if choice.movement else None
+        read = [(choice.imu, imu)] + [
+            (i, d) for i, d in ((choice.mag, mag), (choice.truth, truth), (choice.movement, movement)) if i
+        ]
+        notices = _completeness(mf, read)
 
     if len(imu) == 0:
         raise LogError("the topic has no messages", path=src, topic=imu.topic)
@@ -512,4 +561,5 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         topic=imu.topic,
         provenance=notes,
         repairs=tuple(repairs),
+        notices=tuple(notices),
     )

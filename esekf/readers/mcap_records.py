@@ -6,9 +6,16 @@ by a linear scan of the records otherwise. :meth:`McapFile.batches` then yields,
 by chunk, a buffer and the offsets of the Message records of the asked-for channels in
 it, read from the chunk's MessageIndex records where the file has them.
 
+Nothing the file states about itself is trusted blindly, since only the chunks and the
+summary carry CRCs: the message indexes of a chunk must account for every Message record
+in it (checked the first time the chunk is read; a chunk whose indexes do not is read by
+scanning its records instead, and :attr:`McapFile.notices` says so), counts only presize
+arrays when the indexes bound them, and lengths are checked against what contains them.
+
 Damage is a :class:`esekf.errors.LogError` naming the file and the byte offset: a file
 that ends inside a record is truncated (a file that ends between records is an unfinished
-recording, and is read), a chunk whose CRC does not match is corrupt.
+recording, and is read: :attr:`McapFile.unfinished` says why), a chunk whose CRC does not
+match is corrupt.
 """
 
 from __future__ import annotations
@@ -130,6 +137,7 @@ class _Chunk:
     crc: int = 0
     message_index: dict[int, int] | None = None  # channel id -> file offset of its MessageIndex
     scanned: dict[int, np.ndarray] | None = None  # channel id -> record offsets (linear scan)
+    verified: bool = False  # its message indexes were found to list every message in it
 
 
 @dataclass
@@ -174,6 +182,11 @@ class McapFile:
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.counts: dict[int, int] | None = None
+        # Per-channel counts of the Statistics record: what the writer says it wrote.
+        self.stated: dict[int, int] | None = None
+        # Why the file is incomplete (no footer, or cut inside a record), None when whole.
+        self.unfinished: str | None = None
+        self._index_problems: dict[int, str] = {}  # chunk offset -> what is wrong with its index
         self.profile = ""
         self.library = ""
         self.index_note = ""
@@ -302,22 +315,102 @@ class McapFile:
             # The writer did not repeat every channel and schema in the summary.
             self.index_note = "summary without all channels and schemas: read by a linear scan"
             return False
-        chunks.sort(key=lambda k: k.offset)
+        # A chunk listed twice holds its messages once.
+        chunks = list({k.offset: k for k in sorted(chunks, key=lambda k: k.offset)}.values())
         for k in chunks:
             self._check_chunk_record(k)
+            self._find_message_indexes(k)
         self.schemas, self.channels = schemas, channels
         self._segments = list(chunks)
+        self.stated = counts
         if counts is None and all(k.message_index is not None for k in chunks):
-            counts = {}
-            for k in chunks:
-                for cid, off in (k.message_index or {}).items():
-                    counts[cid] = counts.get(cid, 0) + self._index_entries(off, cid, k)[0]
+            counts = self._indexed_counts(chunks)
         self.counts = counts
         indexed = all(k.message_index is not None for k in chunks)
         self.index_note = (
             "summary and message indexes" if indexed else "summary; chunks scanned (no message indexes)"
         )
         return True
+
+    def _find_message_indexes(self, k: _Chunk) -> None:
+        """Take the chunk's MessageIndex records from the file, right after the chunk.
+
+        The chunk index's map of them is not covered by the chunk's CRC; when it names other
+        records than those that follow the chunk, the records in the file win (and the chunk
+        is checked against them when it is read).
+        """
+        mm, size = self._mm, self.size
+        _, ln = _REC.unpack_from(mm, k.offset)
+        pos = k.offset + 9 + ln
+        found: dict[int, int] = {}
+        while pos + 15 <= size and mm[pos] == OP_MESSAGE_INDEX:
+            _, ln = _REC.unpack_from(mm, pos)
+            cid = struct.unpack_from("<H", mm, pos + 9)[0]
+            found.setdefault(cid, pos)
+            pos += 9 + ln
+        listed = k.message_index or {}
+        if found and found != listed:
+            if listed:
+                self._index_problems[k.offset] = (
+                    "the summary's chunk index names other message index records than follow the chunk"
+                )
+            # A record the map names but the walk missed (its header damaged) is kept: reading
+            # the chunk then finds it wrong and scans the chunk.
+            k.message_index = {**listed, **found}
+
+    def _indexed_counts(self, chunks: list[_Chunk]) -> dict[int, int] | None:
+        """Per-channel entry counts of the message indexes (None where one is unreadable)."""
+        counts: dict[int, int] = {}
+        for k in chunks:
+            for cid, off in (k.message_index or {}).items():
+                try:
+                    n = self._index_entries(off, cid, k)[0]
+                except LogError:
+                    return None
+                counts[cid] = counts.get(cid, 0) + n
+        return counts
+
+    def expected_count(self, channel_ids: Iterable[int]) -> int | None:
+        """How many messages of these channels the chunks' indexes (or scans) list, if all do.
+
+        Each index entry takes 16 bytes of the file, so the result is bounded by the file's
+        size whatever the file claims; meant for presizing arrays, not as the truth.
+        """
+        want = set(channel_ids)
+        total = 0
+        for seg in self._segments:
+            if isinstance(seg, _Loose):
+                total += sum(len(seg.offsets.get(c, ())) for c in want)
+            elif seg.scanned is not None:
+                total += sum(seg.scanned[c].size for c in want if c in seg.scanned)
+            elif seg.message_index is not None:
+                for cid in want & set(seg.message_index):
+                    try:
+                        total += self._index_entries(seg.message_index[cid], cid, seg)[0]
+                    except LogError:
+                        return None
+            else:
+                return None
+        return total
+
+    @property
+    def notices(self) -> list[str]:
+        """What was read differently from what the file's indexes say (empty for a sound file)."""
+        if not self._index_problems:
+            return []
+        items = sorted(self._index_problems.items())
+        if len(items) == 1:
+            off, why = items[0]
+            return [
+                f"the message indexes of the chunk at byte {off} do not match it ({why}): "
+                "that chunk was read by scanning its records"
+            ]
+        first = "; ".join(f"at byte {off}: {why}" for off, why in items[:3])
+        more = f"; and {len(items) - 3} more" if len(items) > 3 else ""
+        return [
+            f"the message indexes of {len(items)} chunks do not match them ({first}{more}): "
+            "those chunks were read by scanning their records"
+        ]
 
     def _statistics(self, c: _Cursor) -> dict[int, int]:
         c.take(8 + 2 + 4 * 4 + 8 + 8)
@@ -355,9 +448,15 @@ class McapFile:
                 "the summary is corrupt"
             )
         _, ln = _REC.unpack_from(mm, k.offset)
-        self._parse_chunk(k, k.offset + 9, k.offset + 9 + ln)
+        self._parse_chunk(k, k.offset + 9, k.offset + 9 + ln, indexed=True)
 
-    def _parse_chunk(self, k: _Chunk, start: int, end: int) -> None:
+    def _parse_chunk(self, k: _Chunk, start: int, end: int, *, indexed: bool = False) -> None:
+        if end > self.size and indexed:
+            # The file has its footer: not cut off, the record's length is wrong.
+            raise self._error(
+                f"the Chunk record at byte {k.offset} is {end - k.offset} bytes long, past the end "
+                f"of the file ({self.size} bytes): the file is corrupt"
+            )
         if end > self.size:
             raise self._truncated(k.offset, f"the Chunk record at byte {k.offset}")
         c = _Cursor(self._mm, start, end)
@@ -408,9 +507,8 @@ class McapFile:
             if cut is not None:
                 if not self.salvage:
                     raise self._truncated(pos, cut)
-                self.salvaged = (
-                    f"the file is truncated at byte {size}, inside {cut}: read the records before it"
-                )
+                self.unfinished = f"the file is truncated at byte {size}, inside {cut}"
+                self.salvaged = f"{self.unfinished}: read the records before it"
                 break
             c = _Cursor(mm, pos + 9, end)
             try:
@@ -444,9 +542,13 @@ class McapFile:
                     segments.append(k)
                 elif op == OP_DATA_END:
                     data_end = (pos, c.u32())
+                elif op == OP_STATISTICS:
+                    # A summary section cut off before its footer still says what was written.
+                    self.stated = self._statistics(c)
                 elif op == OP_FOOTER:
                     if end + 8 > size and self.salvage:
-                        self.salvaged = f"the file is truncated at byte {size}, inside the closing magic"
+                        self.unfinished = f"the file is truncated at byte {size}, inside the closing magic"
+                        self.salvaged = self.unfinished
                         break
                     if end + 8 > size:
                         raise self._truncated(end, "the closing magic")
@@ -478,6 +580,7 @@ class McapFile:
         if self.salvaged:
             note = f"{self.salvaged} (linear scan)"
         elif not closed:
+            self.unfinished = "the file has no footer/summary"
             note = (
                 f"no footer (an unfinished recording?): read by a linear scan up to byte {pos}, "
                 "where the records end"
@@ -547,32 +650,54 @@ class McapFile:
             rec = np.sort(np.asarray(pos, np.int64)) - seg.start
             return self._batch(buf, rec, want_arr, f"the messages at bytes {seg.start}-{seg.end}")
         where = f"the chunk at byte {seg.offset}"
-        if seg.scanned is not None:
-            data = self._decompress(seg)
-            rec = np.sort(np.concatenate([seg.scanned[c] for c in want if c in seg.scanned]))
-        elif seg.message_index is not None:
-            parts = []
-            for cid in want:
-                if cid in seg.message_index:
-                    n, at = self._index_entries(seg.message_index[cid], cid, seg)
-                    parts.append(np.frombuffer(self._mm[at : at + 16 * n], "<u8").reshape(n, 2)[:, 1])
-            data = self._decompress(seg)
-            rec = np.concatenate(parts).astype(np.int64)
-            if rec.size > 1 and np.any(rec[1:] < rec[:-1]):
-                rec.sort()
-        else:
-            data = self._decompress(seg)
-            found, _, _ = _scan_chunk(data, seg.offset, self.path)
-            # Keep where each channel's messages are: reading the next topic skips the scan
-            # (and chunks without any of its messages).
-            seg.scanned = {c: np.asarray(v, np.int64) for c, v in found.items()}
-            parts = [seg.scanned[c] for c in want if c in found]
+        data = self._decompress(seg)
+        rec = None
+        if seg.scanned is None and seg.message_index is not None:
+            listed = self._checked_index(seg, data, want)
+            if listed is not None:
+                parts = [listed[c] for c in want if c in listed]
+                rec = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+                if rec.size > 1 and np.any(rec[1:] < rec[:-1]):
+                    rec.sort()
+        if rec is None:
+            if seg.scanned is None:
+                found, _, _ = _scan_chunk(data, seg.offset, self.path)
+                # Keep where each channel's messages are: reading the next topic skips the
+                # scan (and chunks without any of its messages).
+                seg.scanned = {c: np.asarray(v, np.int64) for c, v in found.items()}
+            parts = [seg.scanned[c] for c in want if c in seg.scanned]
             if not parts:
                 return None
             rec = np.sort(np.concatenate(parts))
         if rec.size == 0:
             return None
         return self._batch(data, rec, want_arr, where)
+
+    def _index_offsets(self, seg: _Chunk, cid: int) -> np.ndarray:
+        n, at = self._index_entries(seg.message_index[cid], cid, seg)  # type: ignore[index]
+        return np.frombuffer(self._mm[at : at + 16 * n], "<u8").reshape(n, 2)[:, 1].astype(np.int64)
+
+    def _checked_index(self, seg: _Chunk, data: bytes, want: list[int]) -> dict[int, np.ndarray] | None:
+        """Record offsets per channel from the chunk's message indexes, or None when they do
+        not list exactly the chunk's Message records (checked on the chunk's first read;
+        such a chunk is scanned from then on, and the reason kept for :attr:`notices`)."""
+        index = seg.message_index or {}
+        try:
+            if seg.verified:
+                return {c: self._index_offsets(seg, c) for c in want if c in index}
+            listed = {c: self._index_offsets(seg, c) for c in index}
+            why = _index_mismatch(data, listed)
+        except LogError as e:
+            why = e.problem.removesuffix(": the file is corrupt")
+        if why is None:
+            seg.verified = True
+            return listed
+        self._index_problems[seg.offset] = why
+        return None
+
+    def _index_offsets(self, seg: _Chunk, cid: int) -> np.ndarray:
+        n, at = self._index_entries(seg.message_index[cid], cid, seg)  # type: ignore[index]
+        return np.frombuffer(self._mm[at : at + 16 * n], "<u8").reshape(n, 2)[:, 1].astype(np.int64)
 
     def map_batches(
         self, channel_ids: Iterable[int], fn: Callable[[Batch], T], *, threads: int | None = None
@@ -661,6 +786,58 @@ def _read_channel(c: _Cursor) -> Channel:
     cid, sid = c.u16(), c.u16()
     topic, enc = c.text(), c.text()
     return Channel(id=cid, topic=topic, message_encoding=enc, metadata=c.str_map(), schema_id=sid)
+
+
+def _index_mismatch(data: bytes, listed: dict[int, np.ndarray]) -> str | None:
+    """What is wrong with message indexes ``listed`` (channel -> record offsets) of the
+    decompressed chunk ``data``, or None when they list exactly its Message records.
+
+    The listed records must tile the chunk, apart from the records between them, which
+    are walked and must not be messages: a message no index lists is found that way.
+    """
+    n = len(data)
+    cids = list(listed)
+    rec = np.concatenate([listed[c] for c in cids]) if cids else np.zeros(0, np.int64)
+    if rec.size == 0:
+        return _messages_in(data, 0, n)
+    owner = np.concatenate([np.full(listed[c].size, c, np.int64) for c in cids])
+    if rec.size > 1 and np.any(rec[1:] <= rec[:-1]):
+        order = np.argsort(rec, kind="stable")  # sorted runs, one per channel: cheap
+        rec, owner = rec[order], owner[order]
+        if np.any(rec[1:] == rec[:-1]):
+            return f"a message at offset {int(rec[np.argmax(rec[1:] == rec[:-1])])} is listed twice"
+    if rec[0] < 0 or rec[-1] + 31 > n:
+        return "an entry points outside the chunk"
+    head = np.ndarray((n - 30,), MESSAGE_HEAD, buffer=data, strides=(1,))[rec]
+    bad = (head["op"] != OP_MESSAGE) | (head["channel"] != owner) | (head["length"] < 22)
+    bad |= head["length"] > np.uint64(n)
+    if bad.any():
+        k = int(np.argmax(bad))
+        return f"the entry for offset {int(rec[k])} points at no message of channel {int(owner[k])}"
+    ends = rec + 9 + head["length"].astype(np.int64)
+    if ends[-1] > n or np.any(ends[:-1] > rec[1:]):
+        return "entries point at overlapping records"
+    gaps = np.flatnonzero(ends[:-1] != rec[1:])
+    regions = [(0, int(rec[0]))] + [(int(ends[i]), int(rec[i + 1])) for i in gaps] + [(int(ends[-1]), n)]
+    for a, b in regions:
+        why = _messages_in(data, a, b)
+        if why is not None:
+            return why
+    return None
+
+
+def _messages_in(data: bytes, a: int, b: int) -> str | None:
+    """Why the records in ``data[a:b]`` are not a run of whole non-message records, or None."""
+    pos = a
+    while pos < b:
+        if pos + 9 > b:
+            return f"the records at offset {pos} do not line up"
+        op, ln = _REC.unpack_from(data, pos)
+        if op == OP_MESSAGE:
+            cid = struct.unpack_from("<H", data, pos + 9)[0] if pos + 11 <= b else -1
+            return f"a message of channel {cid} at offset {pos} is in no index"
+        pos += 9 + ln
+    return None if pos == b else f"the records at offset {a} do not line up"
 
 
 def _scan_chunk(data: bytes, offset: int, path: str):
