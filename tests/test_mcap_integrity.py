@@ -236,8 +236,8 @@ def test_chunks_out_of_time_order_are_read_in_time_order(tmp_path, order):
 
 # -- item 6: counts in the file are untrusted --------------------------------------------------
 @needs_sample
-@pytest.mark.parametrize("crc", ["zero", "recomputed"])
-def test_a_huge_statistics_count_sizes_nothing(tmp_path, sample, crc):
+@pytest.mark.parametrize("crc,count", [("zero", 999_999_999), ("recomputed", 2**62)])
+def test_a_huge_statistics_count_sizes_nothing(tmp_path, sample, crc, count):
     raw, whole = sample
     at = next(s for op, s, _ in records(raw) if op == OP_STATISTICS)
     v = bytearray(raw)
@@ -245,7 +245,7 @@ def test_a_huge_statistics_count_sizes_nothing(tmp_path, sample, crc):
     # end, then the map of (channel id, count).
     map_at = at + 9 + 8 + 2 + 4 * 4 + 8 + 8 + 4
     assert struct.unpack_from("<HQ", v, map_at) == (1, len(whole))
-    struct.pack_into("<HQ", v, map_at, 1, 999_999_999)
+    struct.pack_into("<HQ", v, map_at, 1, count)
     if crc == "zero":
         struct.pack_into("<I", v, len(v) - 8 - 4, 0)
     else:
@@ -254,7 +254,7 @@ def test_a_huge_statistics_count_sizes_nothing(tmp_path, sample, crc):
     path.write_bytes(v)
     log = read_log(path)
     assert _same(log, whole)
-    assert any("counts 999999999 messages on /imu, the file holds 40293" in n for n in log.notices)
+    assert any(f"counts {count} messages on /imu, the file holds {len(whole)}" in n for n in log.notices)
 
 
 @needs_sample
