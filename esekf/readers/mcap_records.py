@@ -323,8 +323,10 @@ class McapFile:
         self.schemas, self.channels = schemas, channels
         self._segments = list(chunks)
         self.stated = counts
-        if counts is None and all(k.message_index is not None for k in chunks):
-            counts = self._indexed_counts(chunks)
+        if all(k.message_index is not None for k in chunks):
+            # What the indexes list (checked against each chunk as it is read) rather than the
+            # Statistics record: a count of 0 there would hide a topic that has messages.
+            counts = self._indexed_counts(chunks) or counts
         self.counts = counts
         indexed = all(k.message_index is not None for k in chunks)
         self.index_note = (
