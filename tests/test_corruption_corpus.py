@@ -83,7 +83,9 @@ def _cut_sample(summary: bool) -> bytes:
     for m in first:
         w.add_message(ids[move], log_time=lo, publish_time=lo, sequence=m.sequence, data=m.data)
     for _, ch, m in msgs:
-        w.add_message(ids[ch.id], log_time=m.log_time, publish_time=m.publish_time, sequence=m.sequence, data=m.data)
+        w.add_message(
+            ids[ch.id], log_time=m.log_time, publish_time=m.publish_time, sequence=m.sequence, data=m.data
+        )
     w.finish()
     return buf.getvalue()
 
@@ -328,7 +330,7 @@ def test_a_few_variants_through_the_command_line(corpus, tmp_path):
     raw = bases["indexed"][0]
     recs = _records(raw)
     chunk = [s for op, s, _ in recs if op == OP_CHUNK][1]
-    midx = [s for op, s, _ in recs if op == OP_MESSAGE_INDEX][0]
+    midx = next(s for op, s, _ in recs if op == OP_MESSAGE_INDEX)
     zeroed = bytearray(raw)
     struct.pack_into("<I", zeroed, midx + 11, 0)
     crc = bytearray(raw)
@@ -336,8 +338,8 @@ def test_a_few_variants_through_the_command_line(corpus, tmp_path):
     cases = {
         "cut.mcap": (raw[: chunk + 100], 1, "truncated"),
         "crc.mcap": (crc, 1, "the file is corrupt"),
-        "index.mcap": (zeroed, 0, "notice: the message indexes of the chunk"),
-        "unfinished.mcap": (raw[:chunk], 0, "notice: unfinished recording"),
+        "index.mcap": (zeroed, 0, "the message indexes of the chunk"),
+        "unfinished.mcap": (raw[:chunk], 0, "unfinished recording"),
     }
     for fname, (data, code, needle) in cases.items():
         path = tmp_path / fname
@@ -345,6 +347,10 @@ def test_a_few_variants_through_the_command_line(corpus, tmp_path):
         for cmd in (["info", path], ["replay", path, "--rerun", "none", "-q"]):
             p = run_cli(cmd, cwd=tmp_path)
             assert p.returncode == code, (cmd, p.returncode, p.stderr)
-            assert "Traceback" not in p.stderr and needle in p.stderr, (cmd, p.stderr)
+            assert "Traceback" not in p.stderr + p.stdout, (cmd, p.stderr)
             if code == 1:
-                assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+                assert len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
+            elif cmd[0] == "info":  # the notice in the description, and no "check ok"
+                assert f"notice     {needle}" in p.stdout and "check      ok" not in p.stdout, p.stdout
+            else:  # said on stderr even with -q
+                assert f"notice: {needle}" in p.stderr, p.stderr

@@ -14,7 +14,7 @@ import pytest
 from cli_logs import SAMPLE
 from mcap.exceptions import EndOfFile
 from mcap.reader import NonSeekingReader, make_reader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from esekf.cli import main
 from esekf.errors import LogError
@@ -272,3 +272,37 @@ def test_a_chunk_listed_twice_in_the_summary_is_read_once(tmp_path, sample):
     path = tmp_path / "listed_twice.mcap"
     path.write_bytes(v)
     assert _same(read_log(path), whole)
+
+
+@pytest.mark.parametrize("opcode", [0x16, 0x86, 0x07, 0x0C, 0x0B])
+def test_a_chunk_whose_opcode_is_damaged_is_not_skipped_silently(tmp_path, opcode):
+    """Without a summary the records are walked, and unknown ones skipped as the
+    specification says; a chunk whose opcode byte was damaged is one of those."""
+    n = 2000
+    t, gyr, datas = _encoded(n)
+    buf = io.BytesIO()
+    w = Writer(
+        buf,
+        chunk_size=8192,
+        compression=CompressionType.LZ4,
+        index_types=IndexType.NONE,
+        use_statistics=False,
+        use_summary_offsets=False,
+        repeat_channels=False,
+        repeat_schemas=False,
+    )
+    w.start(profile="ros2", library="test")
+    sid = w.register_schema(IMU, "ros2msg", schema_text(IMU).encode())
+    cid = w.register_channel("/imu", "cdr", sid)
+    for k in range(n):
+        w.add_message(cid, log_time=int(t[k]), publish_time=int(t[k]), data=datas[k])
+    w.finish()
+    v = bytearray(buf.getvalue())
+    last = [s for op, s, _ in records(bytes(v)) if op == OP_CHUNK][-1]
+    v[last] = opcode
+    path = tmp_path / "opcode.mcap"
+    path.write_bytes(v)
+    log = read_log(path)
+    assert len(log) < n and np.array_equal(log.gyr_b, gyr[: len(log)])
+    (notice,) = log.notices
+    assert f"skipped, the first at byte {last}" in notice and "messages they held are missing" in notice

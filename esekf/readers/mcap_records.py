@@ -63,6 +63,8 @@ _OP_NAMES = {
     0x0E: "SummaryOffset",
     0x0F: "DataEnd",
 }
+# Summary-section records: in the data section (before DataEnd) they are damage.
+_SUMMARY_OPS = frozenset({0x08, 0x0A, 0x0B, 0x0D, 0x0E})
 _REC = struct.Struct("<BQ")
 _FOOTER_SIZE = 9 + 20
 # Message record header: opcode, length, channel id, sequence, log time, publish time.
@@ -187,6 +189,7 @@ class McapFile:
         # Why the file is incomplete (no footer, or cut inside a record), None when whole.
         self.unfinished: str | None = None
         self._index_problems: dict[int, str] = {}  # chunk offset -> what is wrong with its index
+        self._skipped: str | None = None  # records the linear scan could not use
         self.profile = ""
         self.library = ""
         self.index_note = ""
@@ -398,21 +401,22 @@ class McapFile:
     @property
     def notices(self) -> list[str]:
         """What was read differently from what the file's indexes say (empty for a sound file)."""
-        if not self._index_problems:
-            return []
+        out = [self._skipped] if self._skipped else []
         items = sorted(self._index_problems.items())
         if len(items) == 1:
             off, why = items[0]
-            return [
+            out.append(
                 f"the message indexes of the chunk at byte {off} do not match it ({why}): "
                 "that chunk was read by scanning its records"
-            ]
-        first = "; ".join(f"at byte {off}: {why}" for off, why in items[:3])
-        more = f"; and {len(items) - 3} more" if len(items) > 3 else ""
-        return [
-            f"the message indexes of {len(items)} chunks do not match them ({first}{more}): "
-            "those chunks were read by scanning their records"
-        ]
+            )
+        elif items:
+            first = "; ".join(f"at byte {off}: {why}" for off, why in items[:3])
+            more = f"; and {len(items) - 3} more" if len(items) > 3 else ""
+            out.append(
+                f"the message indexes of {len(items)} chunks do not match them ({first}{more}): "
+                "those chunks were read by scanning their records"
+            )
+        return out
 
     def _statistics(self, c: _Cursor) -> dict[int, int]:
         c.take(8 + 2 + 4 * 4 + 8 + 8)
@@ -495,6 +499,7 @@ class McapFile:
         segments: list[_Chunk | _Loose] = []
         loose: _Loose | None = None
         data_end = None
+        skipped: list[tuple[int, int, int]] = []  # (opcode, offset, length) of records passed over
         pos = 8
         closed = False
         while pos < size:
@@ -513,6 +518,12 @@ class McapFile:
                 self.salvaged = f"{self.unfinished}: read the records before it"
                 break
             c = _Cursor(mm, pos + 9, end)
+            if op not in _OP_NAMES or (op in _SUMMARY_OPS and data_end is None) or not _well_formed(op, c):
+                # Readers skip records they do not know; a damaged opcode looks like one, and
+                # may have been a chunk: say so.
+                skipped.append((op, pos, 9 + ln))
+                pos = end
+                continue
             try:
                 if op == OP_SCHEMA:
                     s = _read_schema(c)
@@ -578,6 +589,13 @@ class McapFile:
                 )
         self.schemas, self.channels, self.counts = schemas, channels, counts
         self._segments = segments
+        if skipped:
+            op, at, ln = skipped[0]
+            what = "no known type" if op not in _OP_NAMES else f"a misplaced or malformed {_OP_NAMES[op]}"
+            self._skipped = (
+                f"{len(skipped)} record(s) of the data section were skipped, the first at byte {at} "
+                f"({ln} bytes, opcode 0x{op:02x}: {what}); any messages they held are missing"
+            )
         note = self.index_note or "no summary: read by a linear scan"
         if self.salvaged:
             note = f"{self.salvaged} (linear scan)"
@@ -602,6 +620,14 @@ class McapFile:
                 dctx = getattr(self._local, "zstd", None)
                 if dctx is None:
                     dctx = self._local.zstd = zstandard.ZstdDecompressor()
+                # The record's size is unchecked: a frame that states its own must agree
+                # before anything that large is allocated.
+                said = zstandard.frame_content_size(raw)
+                if said >= 0 and said != k.uncompressed_size:
+                    raise self._error(
+                        f"{where} says {k.uncompressed_size} bytes uncompressed, its zstd frame "
+                        f"{said}: the file is corrupt"
+                    )
                 data = dctx.decompress(raw, max_output_size=k.uncompressed_size)
             elif k.compression == "lz4":
                 import lz4.frame
@@ -775,6 +801,32 @@ class McapFile:
                 "is no message of the channel: the file is corrupt"
             )
         return Batch(buf, rec, head, where)
+
+
+def _well_formed(op: int, c: _Cursor) -> bool:
+    """Whether a MessageIndex, Metadata or Attachment record (which the reader passes over)
+    fills its record exactly, as a record whose opcode was damaged would not."""
+    start = c.pos
+    try:
+        if op == OP_MESSAGE_INDEX:
+            c.u16()
+            c.take(c.u32())
+        elif op == 0x0C:  # Metadata
+            c.text()
+            c.str_map()
+        elif op == 0x09:  # Attachment
+            c.take(16)
+            c.text()
+            c.text()
+            c.take(c.u64())
+            c.take(4)
+        else:
+            return True
+        return c.pos == c.end
+    except _Bad:
+        return False
+    finally:
+        c.pos = start
 
 
 def _read_schema(c: _Cursor) -> Schema:
