@@ -17,7 +17,9 @@ magnetometer, ground truth, movement mask); and the plausibility of its units.
 
 The log is read twice: strictly, with the options given (as `esekf replay` would read it),
 and leniently (gaps, irregular timing and units accepted, bad samples dropped) to describe
-it even when the strict read refuses it. Exit code 1 when the strict read fails.
+it even when the strict read refuses it. Exit code 1 when the strict read fails. A log
+that reads with notices (an unfinished recording, indexes or counts that disagree with the
+data) has them listed, and its check is not "ok".
 """
 
 
