@@ -680,6 +680,7 @@ class McapFile:
         where = f"the chunk at byte {seg.offset}"
         data = self._decompress(seg)
         rec = None
+        checked = False
         if seg.scanned is None and seg.message_index is not None:
             listed = self._checked_index(seg, data, want)
             if listed is not None:
@@ -687,6 +688,7 @@ class McapFile:
                 rec = np.concatenate(parts) if parts else np.zeros(0, np.int64)
                 if rec.size > 1 and np.any(rec[1:] < rec[:-1]):
                     rec.sort()
+                checked = True
         if rec is None:
             if seg.scanned is None:
                 found, _, _ = _scan_chunk(data, seg.offset, self.path)
@@ -699,7 +701,7 @@ class McapFile:
             rec = np.sort(np.concatenate(parts))
         if rec.size == 0:
             return None
-        return self._batch(data, rec, want_arr, where)
+        return self._batch(data, rec, want_arr, where, checked=checked)
 
     def _index_offsets(self, seg: _Chunk, cid: int) -> np.ndarray:
         n, at = self._index_entries(seg.message_index[cid], cid, seg)  # type: ignore[index]
@@ -778,7 +780,11 @@ class McapFile:
             return bytes(b.buf[d : d + n])
         return None
 
-    def _batch(self, buf: bytes, rec: np.ndarray, want: np.ndarray, where: str) -> Batch:
+    def _batch(
+        self, buf: bytes, rec: np.ndarray, want: np.ndarray, where: str, *, checked: bool = False
+    ) -> Batch:
+        """The Batch of records ``rec``; ``checked``: already found to be whole Message records
+        of the wanted channels (by :func:`_index_mismatch`), so not checked again."""
         n = len(buf)
         if rec.size and (rec[0] < 0 or rec[-1] + 31 > n):
             raise self._error(f"a message index points outside {where}: the file is corrupt")
@@ -788,6 +794,8 @@ class McapFile:
             head = np.ndarray((rec.size,), MESSAGE_HEAD, buffer=buf, offset=int(rec[0]), strides=(stride,))
         else:
             head = np.ndarray((max(n - 30, 0),), MESSAGE_HEAD, buffer=buf, strides=(1,))[rec]
+        if checked:
+            return Batch(buf, rec, head, where)
         length = head["length"]
         chan = head["channel"]
         other = (chan != want[0]) if want.size == 1 else ~np.isin(chan, want)
@@ -854,21 +862,34 @@ def _index_mismatch(data: bytes, listed: dict[int, np.ndarray]) -> str | None:
     rec = np.concatenate([listed[c] for c in cids]) if cids else np.zeros(0, np.int64)
     if rec.size == 0:
         return _messages_in(data, 0, n)
-    owner = np.concatenate([np.full(listed[c].size, c, np.int64) for c in cids])
+    owner = (
+        np.uint16(cids[0])
+        if len(cids) == 1
+        else np.concatenate([np.full(listed[c].size, c, np.uint16) for c in cids])
+    )
     if rec.size > 1 and np.any(rec[1:] <= rec[:-1]):
         order = np.argsort(rec, kind="stable")  # sorted runs, one per channel: cheap
-        rec, owner = rec[order], owner[order]
+        rec = rec[order]
+        owner = owner if np.ndim(owner) == 0 else owner[order]
         if np.any(rec[1:] == rec[:-1]):
             return f"a message at offset {int(rec[np.argmax(rec[1:] == rec[:-1])])} is listed twice"
     if rec[0] < 0 or rec[-1] + 31 > n:
         return "an entry points outside the chunk"
-    head = np.ndarray((n - 30,), MESSAGE_HEAD, buffer=data, strides=(1,))[rec]
-    bad = (head["op"] != OP_MESSAGE) | (head["channel"] != owner) | (head["length"] < 22)
-    bad |= head["length"] > np.uint64(n)
+    step = int(rec[1] - rec[0]) if rec.size > 1 else 0
+    if rec.size > 1 and step >= 31 and bool(np.all(rec[1:] - rec[:-1] == step)):
+        # Evenly spaced records (one channel, one size): views, no gather.
+        head = np.ndarray((rec.size,), MESSAGE_HEAD, buffer=data, offset=int(rec[0]), strides=(step,))
+        op, length, chan = head["op"], head["length"], head["channel"]
+    else:
+        op = np.frombuffer(data, np.uint8)[rec]
+        length = np.ndarray((n - 8,), "<u8", buffer=data, strides=(1,))[rec + 1]
+        chan = np.ndarray((n - 10,), "<u2", buffer=data, strides=(1,))[rec + 9]
+    bad = (op != OP_MESSAGE) | (chan != owner) | (length < 22) | (length > np.uint64(n))
     if bad.any():
         k = int(np.argmax(bad))
-        return f"the entry for offset {int(rec[k])} points at no message of channel {int(owner[k])}"
-    ends = rec + 9 + head["length"].astype(np.int64)
+        cid = int(np.broadcast_to(owner, rec.shape)[k])
+        return f"the entry for offset {int(rec[k])} points at no message of channel {cid}"
+    ends = rec + 9 + length.astype(np.int64)
     if ends[-1] > n or np.any(ends[:-1] > rec[1:]):
         return "entries point at overlapping records"
     gaps = np.flatnonzero(ends[:-1] != rec[1:])
