@@ -190,6 +190,7 @@ class McapFile:
         self.unfinished: str | None = None
         self._index_problems: dict[int, str] = {}  # chunk offset -> what is wrong with its index
         self._skipped: str | None = None  # records the linear scan could not use
+        self._map_problems: list[int] = []  # chunks whose chunk index misplaces their indexes
         self.profile = ""
         self.library = ""
         self.index_note = ""
@@ -356,9 +357,7 @@ class McapFile:
         listed = k.message_index or {}
         if found and found != listed:
             if listed:
-                self._index_problems[k.offset] = (
-                    "the summary's chunk index names other message index records than follow the chunk"
-                )
+                self._map_problems.append(k.offset)
             # A record the map names but the walk missed (its header damaged) is kept: reading
             # the chunk then finds it wrong and scans the chunk.
             k.message_index = {**listed, **found}
@@ -400,8 +399,17 @@ class McapFile:
 
     @property
     def notices(self) -> list[str]:
-        """What was read differently from what the file's indexes say (empty for a sound file)."""
+        """Where the reading had to depart from what the file says: records the linear scan
+        skipped, chunk indexes that misplace message indexes, chunks whose message indexes were
+        bypassed (empty for a sound file)."""
         out = [self._skipped] if self._skipped else []
+        if self._map_problems:
+            at = ", ".join(str(o) for o in self._map_problems[:3])
+            more = f" and {len(self._map_problems) - 3} more" if len(self._map_problems) > 3 else ""
+            out.append(
+                f"the summary's chunk index of the chunk(s) at byte {at}{more} names other message "
+                "index records than follow the chunk: those that follow it were used"
+            )
         items = sorted(self._index_problems.items())
         if len(items) == 1:
             off, why = items[0]
