@@ -13,6 +13,10 @@ Conventions, fixed here for the whole package:
 Construction validates everything (shapes, finiteness, time order, gaps, units) and
 raises :class:`esekf.errors.LogError` naming the file, topic and sample index. Repairs
 (dropping bad samples) happen only in :func:`make_log` when asked, and are recorded.
+``notices`` are what a reader could read but must not pass over in silence (an unfinished
+recording, indexes that disagree with the data, counts that do not match), ``remarks``
+what it decided for the user (ground truth left out, the magnetometer's unit assumed):
+every command prints both.
 """
 
 from __future__ import annotations
@@ -93,8 +97,12 @@ class ImuLog:
     topic: str | None = None
     provenance: dict[str, str] = field(default_factory=dict)
     repairs: tuple[Repair, ...] = ()
-    # What the reader left out or decided that the user should hear (one line each).
+    # What the file holds otherwise than it says (an unfinished recording, indexes or counts
+    # that disagree with the data): read anyway, never in silence (one line each).
     notices: tuple[str, ...] = ()
+    # What the reader decided that the user should hear: the ground truth left out, the
+    # magnetometer's unit assumed (one line each).
+    remarks: tuple[str, ...] = ()
     policy: LogPolicy = field(default_factory=LogPolicy)
 
     def __post_init__(self) -> None:
@@ -203,6 +211,7 @@ class ImuLog:
             provenance=dict(self.provenance),
             repairs=self.repairs,
             notices=self.notices,
+            remarks=self.remarks,
             policy=self.policy,
         )
 
@@ -212,7 +221,7 @@ class ImuLog:
             t_ns=self.t_ns, gyr_b=self.gyr_b, acc_b=self.acc_b, truth=self.truth,
             score_mask=self.score_mask, frame_id=self.frame_id, name=self.name,
             source=self.source, topic=self.topic, provenance=dict(self.provenance),
-            repairs=self.repairs, notices=self.notices, policy=self.policy,
+            repairs=self.repairs, notices=self.notices, remarks=self.remarks, policy=self.policy,
         )
 
 

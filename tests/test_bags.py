@@ -285,7 +285,7 @@ def test_truth_topic_choice(tmp_path: Path) -> None:
     path = _write_bag(tmp_path / "g.bag", 1, d, truth_topics=("/gt/a", "/gt/b"))
     log = read_bag(path)
     assert log.truth is None and np.array_equal(log.t_ns, d["t"])
-    (notice,) = log.notices
+    (notice,) = log.remarks
     assert "ground truth not read: 2 topics look like references" in notice
     assert "/gt/a" in notice and "/gt/b" in notice and "--truth-topic" in notice
     assert read_bag(path, ReadOptions(truth_topic="")).truth is None
@@ -459,11 +459,11 @@ def test_wheel_odometry_is_not_taken_as_ground_truth(tmp_path: Path, ros: int) -
     log = read_bag(path)
     assert np.array_equal(log.t_ns, d["t"]) and np.array_equal(log.gyr_b, d["gyr"])
     assert log.truth is None
-    (notice,) = log.notices
+    (notice,) = log.remarks
     assert notice.startswith("ground truth not read: /odom (nav_msgs/msg/Odometry)")
     assert "--truth-topic /odom" in notice
     named = read_bag(path, ReadOptions(truth_topic="/odom"))
-    assert named.truth is not None and named.notices == ()
+    assert named.truth is not None and named.remarks == ()
     np.testing.assert_allclose(named.truth.q_rb_wxyz, d["q"], rtol=0, atol=1e-15)
 
 
@@ -473,7 +473,7 @@ def test_all_zero_ground_truth_in_a_bag_is_left_out(tmp_path: Path) -> None:
     path = _write_bag(tmp_path / "z.bag", 1, d, truth_topics=("/vicon/body",))
     log = read_bag(path)
     assert log.truth is None and np.array_equal(log.acc_b, d["acc"])
-    assert "orientations are not unit quaternions (all zero)" in log.notices[0]
+    assert "orientations are not unit quaternions (all zero)" in log.remarks[0]
     with pytest.raises(LogError, match="ground-truth orientation is not a unit quaternion"):
         read_bag(path, ReadOptions(truth_topic="/vicon/body"))
 

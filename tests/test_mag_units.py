@@ -57,11 +57,11 @@ def test_read_log_names_the_unit_it_assumed_and_converts_known_ones(tmp_path, un
     path = _write_csv(tmp_path / "m.csv", sim.log)
     log = read_log(path)
     np.testing.assert_allclose(log.mag_b, sim.log.mag_b * to_ut, rtol=1e-12)
-    assert any("looks like" in n and "--mag-unit overrides" in n for n in log.notices), log.notices
+    assert any("looks like" in n and "--mag-unit overrides" in n for n in log.remarks), log.remarks
     # an explicit unit wins over the guess
     forced = read_log(path, mag_unit="uT")
     np.testing.assert_allclose(forced.mag_b, sim.log.mag_b, rtol=1e-12)
-    assert any("read as microtesla (--mag-unit)" in n for n in forced.notices)
+    assert any("read as microtesla (--mag-unit)" in n for n in forced.remarks)
     # a log in microtesla is read as it is, without a notice
     plain = read_log(_write_csv(tmp_path / "ut.csv", simulate(replace(SIM, duration_s=5.0)).log))
-    assert plain.notices == ()
+    assert plain.remarks == ()

@@ -180,7 +180,7 @@ def test_ambiguous_truth_is_left_out_with_a_notice_unless_chosen(tmp_path):
     )
     log = read_log(path)
     assert log.truth is None and len(log) == N
-    (notice,) = log.notices
+    (notice,) = log.remarks
     assert "ground truth not read: 2 topics look like references" in notice
     assert "/gt1" in notice and "/gt2" in notice and "--truth-topic" in notice
     assert read_log(path, truth_topic="/gt2").truth is not None

@@ -55,7 +55,7 @@ def test_mocap_pose_is_chosen_and_said_why(tmp_path: Path) -> None:
     _imu_read(log, m)
     assert log.truth is not None and log.truth.frame_id == "world"
     np.testing.assert_allclose(log.truth.q_rb_wxyz, m.q_rb[::2], rtol=0, atol=1e-12)
-    assert log.notices == ()
+    assert log.remarks == ()
     assert log.provenance["truth"] == "/mocap/pose chosen as ground truth: its name says mocap"
 
 
@@ -71,12 +71,12 @@ def test_wheel_odometry_is_not_ground_truth(tmp_path: Path) -> None:
     log = read_log(path)
     _imu_read(log, m)
     assert log.truth is None
-    (notice,) = log.notices
+    (notice,) = log.remarks
     assert notice.startswith("ground truth not read: /odom (nav_msgs/msg/Odometry)")
     assert "looks like odometry" in notice and "--truth-topic /odom" in notice
     # Named, it is used: the option always wins.
     named = read_log(path, truth_topic="/odom")
-    assert named.truth is not None and named.notices == ()
+    assert named.truth is not None and named.remarks == ()
     np.testing.assert_allclose(named.truth.q_rb_wxyz, m.q_rb[::2], rtol=0, atol=1e-12)
 
 
@@ -91,7 +91,7 @@ def test_two_odometry_topics_leave_ground_truth_out(tmp_path: Path) -> None:
     log = read_log(path)
     _imu_read(log, m)
     assert log.truth is None
-    (notice,) = log.notices
+    (notice,) = log.remarks
     assert "/odom (nav_msgs/msg/Odometry)" in notice and "/odometry/filtered" in notice
 
 
@@ -103,7 +103,7 @@ def test_two_references_are_a_doubt(tmp_path: Path) -> None:
     log = read_log(path)
     _imu_read(log, m)
     assert log.truth is None
-    assert "2 topics look like references" in log.notices[0]
+    assert "2 topics look like references" in log.remarks[0]
     assert read_log(path, truth_topic="/vicon/b/pose").truth is not None
 
 
@@ -113,7 +113,7 @@ def test_all_zero_quaternions_are_left_out(tmp_path: Path) -> None:
     log = read_log(path)
     _imu_read(log, m)
     assert log.truth is None
-    (notice,) = log.notices
+    (notice,) = log.remarks
     assert "/ground_truth/odom" in notice
     assert "300 of 300 orientations are not unit quaternions (all zero)" in notice
     # Named, its content is an error (as every named input is), or with --repair unknown samples.
@@ -138,7 +138,7 @@ def test_ground_truth_on_another_clock_is_left_out(tmp_path: Path) -> None:
     w.write()
     log = read_log(path)
     _imu_read(log, m)
-    assert log.truth is None and "do not overlap the IMU's" in log.notices[0]
+    assert log.truth is None and "do not overlap the IMU's" in log.remarks[0]
 
 
 def test_the_command_line_says_it_in_one_line(tmp_path: Path) -> None:
@@ -195,6 +195,6 @@ def test_mocap_beside_wheel_odometry_is_chosen_without_a_notice(tmp_path: Path) 
     )
     log = read_log(path)
     _imu_read(log, m)
-    assert log.notices == ()
+    assert log.remarks == ()
     np.testing.assert_allclose(log.truth.q_rb_wxyz, m.q_rb[::2], rtol=0, atol=1e-12)
     assert log.provenance["truth"].startswith("/mocap/pose chosen")

@@ -151,14 +151,16 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
 
 
 def read_one(path: str | Path, args: argparse.Namespace) -> ImuLog:
-    """Read a log with the command's options; repairs made on request go to stderr. A
-    ``[sensor]`` table in ``--config`` (a sensor profile) is removed from the samples."""
+    """Read a log with the command's options; repairs made on request and notices go to stderr.
+    A ``[sensor]`` table in ``--config`` (a sensor profile) is removed from the samples."""
     from esekf.readers import read_log
 
     log = read_log(path, read_options(args))
     for r in log.repairs:
         warn(f"{path}: repaired: {r}")
     for n in log.notices:
+        warn(f"{path}: notice: {n}")
+    for n in log.remarks:
         warn(f"{path}: {n}")
     sensor = sensor_calibration(args)
     return log if sensor is None else sensor.apply(log)

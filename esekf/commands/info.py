@@ -17,7 +17,9 @@ magnetometer, ground truth, movement mask); and the plausibility of its units.
 
 The log is read twice: strictly, with the options given (as `esekf replay` would read it),
 and leniently (gaps, irregular timing and units accepted, bad samples dropped) to describe
-it even when the strict read refuses it. Exit code 1 when the strict read fails.
+it even when the strict read refuses it. Exit code 1 when the strict read fails. A log
+that reads with notices (an unfinished recording, indexes or counts that disagree with the
+data) has them listed, and its check is not "ok".
 """
 
 
@@ -50,7 +52,13 @@ def run(args: argparse.Namespace) -> int:
         except LogError:
             raise e from None
     info = describe(path, fmt, log)
-    info["check"] = "ok" if strict_error is None else str(strict_error)
+    if strict_error is not None:
+        info["check"] = str(strict_error)
+    elif log.notices:
+        # Read, but not as the file says it should be: not "ok".
+        info["check"] = f"not clean: {len(log.notices)} notice(s) above"
+    else:
+        info["check"] = "ok"
     if args.json:
         json.dump(info, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -165,6 +173,8 @@ def describe(path: Path, fmt: str, log) -> dict:
         d["score_mask"] = {"samples": int(np.count_nonzero(log.score_mask))}
     d["provenance"] = dict(log.provenance or {})
     d["repairs"] = [str(r) for r in log.repairs]
+    d["notices"] = list(log.notices)
+    d["remarks"] = list(log.remarks)
     return d
 
 
@@ -294,6 +304,13 @@ def format_info(d: dict) -> str:
         lines.append(f"  {k}: {v}")
     for r in d["repairs"]:
         lines.append(f"lenient    {r}")
+    for n in d.get("notices", ()):
+        lines.append(f"notice     {n}")
+    for n in d.get("remarks", ()):
+        lines.append(f"note       {n}")
     # A failed check is printed once, as the error on stderr.
-    lines.append("check      ok" if d["check"] == "ok" else "check      failed: the error follows on stderr")
+    check = d["check"]
+    if check != "ok" and not check.startswith("not clean"):
+        check = "failed: the error follows on stderr"
+    lines.append(f"check      {check}")
     return "\n".join(lines) + "\n"

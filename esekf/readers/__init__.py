@@ -24,7 +24,7 @@ class ReadOptions:
     imu_topic / mag_topic: None means detect (a single candidate is taken; several are an
     error listing them). truth_topic: None means the one topic that is plausibly a reference,
     if any (see :mod:`esekf.readers.reference`; on doubt none, with a notice in
-    ``ImuLog.notices``); "" means do not read ground truth; a name always wins.
+    ``ImuLog.remarks``); "" means do not read ground truth; a name always wins.
     stamp: "header" (the message's header.stamp) or "log" (the recorder's log time).
     repair: drop NaN/inf samples and bad timestamps instead of refusing them (reported).
     mag_unit: what the magnetometer's numbers are in; known units are converted to
@@ -40,7 +40,7 @@ class ReadOptions:
     repair: bool = False
     policy: LogPolicy = field(default_factory=LogPolicy)
     # the magnetometer's unit (a key of esekf.validate.MAG_UNITS_UT); None: guessed from the
-    # field's norm and said in ImuLog.notices
+    # field's norm and said in ImuLog.remarks
     mag_unit: str | None = None
 
 
@@ -125,7 +125,7 @@ def _mag_in_microtesla(log: ImuLog, options: ReadOptions) -> ImuLog:
         prov["mag_unit"] = f"{MAG_UNIT_NAMES[unit]}, converted to microtesla"
     if options.mag_unit is not None:
         said = f"magnetometer {said}"
-    return replace(log, mag_b=log.mag_b * scale, provenance=prov, notices=(*log.notices, said))
+    return replace(log, mag_b=log.mag_b * scale, provenance=prov, remarks=(*log.remarks, said))
 
 
 def _read(path: Path, fmt: str, options: ReadOptions) -> ImuLog:

@@ -217,7 +217,7 @@ def read_bag(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         topic=imu.name,
         repairs=repairs,
         provenance=provenance,
-        notices=(notice,) if notice else (),
+        remarks=(notice,) if notice else (),
     )
 
 

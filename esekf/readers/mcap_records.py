@@ -6,9 +6,16 @@ by a linear scan of the records otherwise. :meth:`McapFile.batches` then yields,
 by chunk, a buffer and the offsets of the Message records of the asked-for channels in
 it, read from the chunk's MessageIndex records where the file has them.
 
+Nothing the file states about itself is trusted blindly, since only the chunks and the
+summary carry CRCs: the message indexes of a chunk must account for every Message record
+in it (checked the first time the chunk is read; a chunk whose indexes do not is read by
+scanning its records instead, and :attr:`McapFile.notices` says so), counts only presize
+arrays when the indexes bound them, and lengths are checked against what contains them.
+
 Damage is a :class:`esekf.errors.LogError` naming the file and the byte offset: a file
 that ends inside a record is truncated (a file that ends between records is an unfinished
-recording, and is read), a chunk whose CRC does not match is corrupt.
+recording, and is read: :attr:`McapFile.unfinished` says why), a chunk whose CRC does not
+match is corrupt.
 """
 
 from __future__ import annotations
@@ -56,6 +63,8 @@ _OP_NAMES = {
     0x0E: "SummaryOffset",
     0x0F: "DataEnd",
 }
+# Summary-section records: in the data section (before DataEnd) they are damage.
+_SUMMARY_OPS = frozenset({0x08, 0x0A, 0x0B, 0x0D, 0x0E})
 _REC = struct.Struct("<BQ")
 _FOOTER_SIZE = 9 + 20
 # Message record header: opcode, length, channel id, sequence, log time, publish time.
@@ -130,6 +139,7 @@ class _Chunk:
     crc: int = 0
     message_index: dict[int, int] | None = None  # channel id -> file offset of its MessageIndex
     scanned: dict[int, np.ndarray] | None = None  # channel id -> record offsets (linear scan)
+    verified: bool = False  # its message indexes were found to list every message in it
 
 
 @dataclass
@@ -174,6 +184,13 @@ class McapFile:
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, Channel] = {}
         self.counts: dict[int, int] | None = None
+        # Per-channel counts of the Statistics record: what the writer says it wrote.
+        self.stated: dict[int, int] | None = None
+        # Why the file is incomplete (no footer, or cut inside a record), None when whole.
+        self.unfinished: str | None = None
+        self._index_problems: dict[int, str] = {}  # chunk offset -> what is wrong with its index
+        self._skipped: str | None = None  # records the linear scan could not use
+        self._map_problems: list[int] = []  # chunks whose chunk index misplaces their indexes
         self.profile = ""
         self.library = ""
         self.index_note = ""
@@ -302,22 +319,112 @@ class McapFile:
             # The writer did not repeat every channel and schema in the summary.
             self.index_note = "summary without all channels and schemas: read by a linear scan"
             return False
-        chunks.sort(key=lambda k: k.offset)
+        # A chunk listed twice holds its messages once.
+        chunks = list({k.offset: k for k in sorted(chunks, key=lambda k: k.offset)}.values())
         for k in chunks:
             self._check_chunk_record(k)
+            self._find_message_indexes(k)
         self.schemas, self.channels = schemas, channels
         self._segments = list(chunks)
-        if counts is None and all(k.message_index is not None for k in chunks):
-            counts = {}
-            for k in chunks:
-                for cid, off in (k.message_index or {}).items():
-                    counts[cid] = counts.get(cid, 0) + self._index_entries(off, cid, k)[0]
+        self.stated = counts
+        if all(k.message_index is not None for k in chunks):
+            # What the indexes list (checked against each chunk as it is read) rather than the
+            # Statistics record: a count of 0 there would hide a topic that has messages.
+            counts = self._indexed_counts(chunks) or counts
         self.counts = counts
         indexed = all(k.message_index is not None for k in chunks)
         self.index_note = (
             "summary and message indexes" if indexed else "summary; chunks scanned (no message indexes)"
         )
         return True
+
+    def _find_message_indexes(self, k: _Chunk) -> None:
+        """Take the chunk's MessageIndex records from the file, right after the chunk.
+
+        The chunk index's map of them is not covered by the chunk's CRC; when it names other
+        records than those that follow the chunk, the records in the file win (and the chunk
+        is checked against them when it is read).
+        """
+        mm, size = self._mm, self.size
+        _, ln = _REC.unpack_from(mm, k.offset)
+        pos = k.offset + 9 + ln
+        found: dict[int, int] = {}
+        while pos + 15 <= size and mm[pos] == OP_MESSAGE_INDEX:
+            _, ln = _REC.unpack_from(mm, pos)
+            cid = struct.unpack_from("<H", mm, pos + 9)[0]
+            found.setdefault(cid, pos)
+            pos += 9 + ln
+        listed = k.message_index or {}
+        if found and found != listed:
+            if listed:
+                self._map_problems.append(k.offset)
+            # A record the map names but the walk missed (its header damaged) is kept: reading
+            # the chunk then finds it wrong and scans the chunk.
+            k.message_index = {**listed, **found}
+
+    def _indexed_counts(self, chunks: list[_Chunk]) -> dict[int, int] | None:
+        """Per-channel entry counts of the message indexes (None where one is unreadable)."""
+        counts: dict[int, int] = {}
+        for k in chunks:
+            for cid, off in (k.message_index or {}).items():
+                try:
+                    n = self._index_entries(off, cid, k)[0]
+                except LogError:
+                    return None
+                counts[cid] = counts.get(cid, 0) + n
+        return counts
+
+    def expected_count(self, channel_ids: Iterable[int]) -> int | None:
+        """How many messages of these channels the chunks' indexes (or scans) list, if all do.
+
+        Each index entry takes 16 bytes of the file, so the result is bounded by the file's
+        size whatever the file claims; meant for presizing arrays, not as the truth.
+        """
+        want = set(channel_ids)
+        total = 0
+        for seg in self._segments:
+            if isinstance(seg, _Loose):
+                total += sum(len(seg.offsets.get(c, ())) for c in want)
+            elif seg.scanned is not None:
+                total += sum(seg.scanned[c].size for c in want if c in seg.scanned)
+            elif seg.message_index is not None:
+                for cid in want & set(seg.message_index):
+                    try:
+                        total += self._index_entries(seg.message_index[cid], cid, seg)[0]
+                    except LogError:
+                        return None
+            else:
+                return None
+        return total
+
+    @property
+    def notices(self) -> list[str]:
+        """Where the reading had to depart from what the file says: records the linear scan
+        skipped, chunk indexes that misplace message indexes, chunks whose message indexes were
+        bypassed (empty for a sound file)."""
+        out = [self._skipped] if self._skipped else []
+        if self._map_problems:
+            at = ", ".join(str(o) for o in self._map_problems[:3])
+            more = f" and {len(self._map_problems) - 3} more" if len(self._map_problems) > 3 else ""
+            out.append(
+                f"the summary's chunk index of the chunk(s) at byte {at}{more} names other message "
+                "index records than follow the chunk: those that follow it were used"
+            )
+        items = sorted(self._index_problems.items())
+        if len(items) == 1:
+            off, why = items[0]
+            out.append(
+                f"the message indexes of the chunk at byte {off} do not match it ({why}): "
+                "that chunk was read by scanning its records"
+            )
+        elif items:
+            first = "; ".join(f"at byte {off}: {why}" for off, why in items[:3])
+            more = f"; and {len(items) - 3} more" if len(items) > 3 else ""
+            out.append(
+                f"the message indexes of {len(items)} chunks do not match them ({first}{more}): "
+                "those chunks were read by scanning their records"
+            )
+        return out
 
     def _statistics(self, c: _Cursor) -> dict[int, int]:
         c.take(8 + 2 + 4 * 4 + 8 + 8)
@@ -355,9 +462,15 @@ class McapFile:
                 "the summary is corrupt"
             )
         _, ln = _REC.unpack_from(mm, k.offset)
-        self._parse_chunk(k, k.offset + 9, k.offset + 9 + ln)
+        self._parse_chunk(k, k.offset + 9, k.offset + 9 + ln, indexed=True)
 
-    def _parse_chunk(self, k: _Chunk, start: int, end: int) -> None:
+    def _parse_chunk(self, k: _Chunk, start: int, end: int, *, indexed: bool = False) -> None:
+        if end > self.size and indexed:
+            # The file has its footer: not cut off, the record's length is wrong.
+            raise self._error(
+                f"the Chunk record at byte {k.offset} is {end - k.offset} bytes long, past the end "
+                f"of the file ({self.size} bytes): the file is corrupt"
+            )
         if end > self.size:
             raise self._truncated(k.offset, f"the Chunk record at byte {k.offset}")
         c = _Cursor(self._mm, start, end)
@@ -394,6 +507,7 @@ class McapFile:
         segments: list[_Chunk | _Loose] = []
         loose: _Loose | None = None
         data_end = None
+        skipped: list[tuple[int, int, int]] = []  # (opcode, offset, length) of records passed over
         pos = 8
         closed = False
         while pos < size:
@@ -408,11 +522,16 @@ class McapFile:
             if cut is not None:
                 if not self.salvage:
                     raise self._truncated(pos, cut)
-                self.salvaged = (
-                    f"the file is truncated at byte {size}, inside {cut}: read the records before it"
-                )
+                self.unfinished = f"the file is truncated at byte {size}, inside {cut}"
+                self.salvaged = f"{self.unfinished}: read the records before it"
                 break
             c = _Cursor(mm, pos + 9, end)
+            if op not in _OP_NAMES or (op in _SUMMARY_OPS and data_end is None) or not _well_formed(op, c):
+                # Readers skip records they do not know; a damaged opcode looks like one, and
+                # may have been a chunk: say so.
+                skipped.append((op, pos, 9 + ln))
+                pos = end
+                continue
             try:
                 if op == OP_SCHEMA:
                     s = _read_schema(c)
@@ -444,9 +563,13 @@ class McapFile:
                     segments.append(k)
                 elif op == OP_DATA_END:
                     data_end = (pos, c.u32())
+                elif op == OP_STATISTICS:
+                    # A summary section cut off before its footer still says what was written.
+                    self.stated = self._statistics(c)
                 elif op == OP_FOOTER:
                     if end + 8 > size and self.salvage:
-                        self.salvaged = f"the file is truncated at byte {size}, inside the closing magic"
+                        self.unfinished = f"the file is truncated at byte {size}, inside the closing magic"
+                        self.salvaged = self.unfinished
                         break
                     if end + 8 > size:
                         raise self._truncated(end, "the closing magic")
@@ -474,10 +597,18 @@ class McapFile:
                 )
         self.schemas, self.channels, self.counts = schemas, channels, counts
         self._segments = segments
+        if skipped:
+            op, at, ln = skipped[0]
+            what = "no known type" if op not in _OP_NAMES else f"a misplaced or malformed {_OP_NAMES[op]}"
+            self._skipped = (
+                f"{len(skipped)} record(s) of the data section were skipped, the first at byte {at} "
+                f"({ln} bytes, opcode 0x{op:02x}: {what}); any messages they held are missing"
+            )
         note = self.index_note or "no summary: read by a linear scan"
         if self.salvaged:
             note = f"{self.salvaged} (linear scan)"
         elif not closed:
+            self.unfinished = "the file has no footer/summary"
             note = (
                 f"no footer (an unfinished recording?): read by a linear scan up to byte {pos}, "
                 "where the records end"
@@ -497,6 +628,14 @@ class McapFile:
                 dctx = getattr(self._local, "zstd", None)
                 if dctx is None:
                     dctx = self._local.zstd = zstandard.ZstdDecompressor()
+                # The record's size is unchecked: a frame that states its own must agree
+                # before anything that large is allocated.
+                said = zstandard.frame_content_size(raw)
+                if said >= 0 and said != k.uncompressed_size:
+                    raise self._error(
+                        f"{where} says {k.uncompressed_size} bytes uncompressed, its zstd frame "
+                        f"{said}: the file is corrupt"
+                    )
                 data = dctx.decompress(raw, max_output_size=k.uncompressed_size)
             elif k.compression == "lz4":
                 import lz4.frame
@@ -547,32 +686,56 @@ class McapFile:
             rec = np.sort(np.asarray(pos, np.int64)) - seg.start
             return self._batch(buf, rec, want_arr, f"the messages at bytes {seg.start}-{seg.end}")
         where = f"the chunk at byte {seg.offset}"
-        if seg.scanned is not None:
-            data = self._decompress(seg)
-            rec = np.sort(np.concatenate([seg.scanned[c] for c in want if c in seg.scanned]))
-        elif seg.message_index is not None:
-            parts = []
-            for cid in want:
-                if cid in seg.message_index:
-                    n, at = self._index_entries(seg.message_index[cid], cid, seg)
-                    parts.append(np.frombuffer(self._mm[at : at + 16 * n], "<u8").reshape(n, 2)[:, 1])
-            data = self._decompress(seg)
-            rec = np.concatenate(parts).astype(np.int64)
-            if rec.size > 1 and np.any(rec[1:] < rec[:-1]):
-                rec.sort()
-        else:
-            data = self._decompress(seg)
-            found, _, _ = _scan_chunk(data, seg.offset, self.path)
-            # Keep where each channel's messages are: reading the next topic skips the scan
-            # (and chunks without any of its messages).
-            seg.scanned = {c: np.asarray(v, np.int64) for c, v in found.items()}
-            parts = [seg.scanned[c] for c in want if c in found]
+        data = self._decompress(seg)
+        rec = None
+        checked = False
+        if seg.scanned is None and seg.message_index is not None:
+            listed = self._checked_index(seg, data, want)
+            if listed is not None:
+                parts = [listed[c] for c in want if c in listed]
+                rec = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+                if rec.size > 1 and np.any(rec[1:] < rec[:-1]):
+                    rec.sort()
+                checked = True
+        if rec is None:
+            if seg.scanned is None:
+                found, _, _ = _scan_chunk(data, seg.offset, self.path)
+                # Keep where each channel's messages are: reading the next topic skips the
+                # scan (and chunks without any of its messages).
+                seg.scanned = {c: np.asarray(v, np.int64) for c, v in found.items()}
+            parts = [seg.scanned[c] for c in want if c in seg.scanned]
             if not parts:
                 return None
             rec = np.sort(np.concatenate(parts))
         if rec.size == 0:
             return None
-        return self._batch(data, rec, want_arr, where)
+        return self._batch(data, rec, want_arr, where, checked=checked)
+
+    def _index_offsets(self, seg: _Chunk, cid: int) -> np.ndarray:
+        n, at = self._index_entries(seg.message_index[cid], cid, seg)  # type: ignore[index]
+        return np.frombuffer(self._mm[at : at + 16 * n], "<u8").reshape(n, 2)[:, 1].astype(np.int64)
+
+    def _checked_index(self, seg: _Chunk, data: bytes, want: list[int]) -> dict[int, np.ndarray] | None:
+        """Record offsets per channel from the chunk's message indexes, or None when they do
+        not list exactly the chunk's Message records (checked on the chunk's first read;
+        such a chunk is scanned from then on, and the reason kept for :attr:`notices`)."""
+        index = seg.message_index or {}
+        try:
+            if seg.verified:
+                return {c: self._index_offsets(seg, c) for c in want if c in index}
+            listed = {c: self._index_offsets(seg, c) for c in index}
+            why = _index_mismatch(data, listed)
+        except LogError as e:
+            why = e.problem.removesuffix(": the file is corrupt")
+        if why is None:
+            seg.verified = True
+            return listed
+        self._index_problems[seg.offset] = why
+        return None
+
+    def _index_offsets(self, seg: _Chunk, cid: int) -> np.ndarray:
+        n, at = self._index_entries(seg.message_index[cid], cid, seg)  # type: ignore[index]
+        return np.frombuffer(self._mm[at : at + 16 * n], "<u8").reshape(n, 2)[:, 1].astype(np.int64)
 
     def map_batches(
         self, channel_ids: Iterable[int], fn: Callable[[Batch], T], *, threads: int | None = None
@@ -625,7 +788,11 @@ class McapFile:
             return bytes(b.buf[d : d + n])
         return None
 
-    def _batch(self, buf: bytes, rec: np.ndarray, want: np.ndarray, where: str) -> Batch:
+    def _batch(
+        self, buf: bytes, rec: np.ndarray, want: np.ndarray, where: str, *, checked: bool = False
+    ) -> Batch:
+        """The Batch of records ``rec``; ``checked``: already found to be whole Message records
+        of the wanted channels (by :func:`_index_mismatch`), so not checked again."""
         n = len(buf)
         if rec.size and (rec[0] < 0 or rec[-1] + 31 > n):
             raise self._error(f"a message index points outside {where}: the file is corrupt")
@@ -635,6 +802,8 @@ class McapFile:
             head = np.ndarray((rec.size,), MESSAGE_HEAD, buffer=buf, offset=int(rec[0]), strides=(stride,))
         else:
             head = np.ndarray((max(n - 30, 0),), MESSAGE_HEAD, buffer=buf, strides=(1,))[rec]
+        if checked:
+            return Batch(buf, rec, head, where)
         length = head["length"]
         chan = head["channel"]
         other = (chan != want[0]) if want.size == 1 else ~np.isin(chan, want)
@@ -650,6 +819,32 @@ class McapFile:
         return Batch(buf, rec, head, where)
 
 
+def _well_formed(op: int, c: _Cursor) -> bool:
+    """Whether a MessageIndex, Metadata or Attachment record (which the reader passes over)
+    fills its record exactly, as a record whose opcode was damaged would not."""
+    start = c.pos
+    try:
+        if op == OP_MESSAGE_INDEX:
+            c.u16()
+            c.take(c.u32())
+        elif op == 0x0C:  # Metadata
+            c.text()
+            c.str_map()
+        elif op == 0x09:  # Attachment
+            c.take(16)
+            c.text()
+            c.text()
+            c.take(c.u64())
+            c.take(4)
+        else:
+            return True
+        return c.pos == c.end
+    except _Bad:
+        return False
+    finally:
+        c.pos = start
+
+
 def _read_schema(c: _Cursor) -> Schema:
     sid = c.u16()
     name, encoding = c.text(), c.text()
@@ -661,6 +856,71 @@ def _read_channel(c: _Cursor) -> Channel:
     cid, sid = c.u16(), c.u16()
     topic, enc = c.text(), c.text()
     return Channel(id=cid, topic=topic, message_encoding=enc, metadata=c.str_map(), schema_id=sid)
+
+
+def _index_mismatch(data: bytes, listed: dict[int, np.ndarray]) -> str | None:
+    """What is wrong with message indexes ``listed`` (channel -> record offsets) of the
+    decompressed chunk ``data``, or None when they list exactly its Message records.
+
+    The listed records must tile the chunk, apart from the records between them, which
+    are walked and must not be messages: a message no index lists is found that way.
+    """
+    n = len(data)
+    cids = list(listed)
+    rec = np.concatenate([listed[c] for c in cids]) if cids else np.zeros(0, np.int64)
+    if rec.size == 0:
+        return _messages_in(data, 0, n)
+    owner = (
+        np.uint16(cids[0])
+        if len(cids) == 1
+        else np.concatenate([np.full(listed[c].size, c, np.uint16) for c in cids])
+    )
+    if rec.size > 1 and np.any(rec[1:] <= rec[:-1]):
+        order = np.argsort(rec, kind="stable")  # sorted runs, one per channel: cheap
+        rec = rec[order]
+        owner = owner if np.ndim(owner) == 0 else owner[order]
+        if np.any(rec[1:] == rec[:-1]):
+            return f"a message at offset {int(rec[np.argmax(rec[1:] == rec[:-1])])} is listed twice"
+    if rec[0] < 0 or rec[-1] + 31 > n:
+        return "an entry points outside the chunk"
+    step = int(rec[1] - rec[0]) if rec.size > 1 else 0
+    if rec.size > 1 and step >= 31 and bool(np.all(rec[1:] - rec[:-1] == step)):
+        # Evenly spaced records (one channel, one size): views, no gather.
+        head = np.ndarray((rec.size,), MESSAGE_HEAD, buffer=data, offset=int(rec[0]), strides=(step,))
+        op, length, chan = head["op"], head["length"], head["channel"]
+    else:
+        op = np.frombuffer(data, np.uint8)[rec]
+        length = np.ndarray((n - 8,), "<u8", buffer=data, strides=(1,))[rec + 1]
+        chan = np.ndarray((n - 10,), "<u2", buffer=data, strides=(1,))[rec + 9]
+    bad = (op != OP_MESSAGE) | (chan != owner) | (length < 22) | (length > np.uint64(n))
+    if bad.any():
+        k = int(np.argmax(bad))
+        cid = int(np.broadcast_to(owner, rec.shape)[k])
+        return f"the entry for offset {int(rec[k])} points at no message of channel {cid}"
+    ends = rec + 9 + length.astype(np.int64)
+    if ends[-1] > n or np.any(ends[:-1] > rec[1:]):
+        return "entries point at overlapping records"
+    gaps = np.flatnonzero(ends[:-1] != rec[1:])
+    regions = [(0, int(rec[0]))] + [(int(ends[i]), int(rec[i + 1])) for i in gaps] + [(int(ends[-1]), n)]
+    for a, b in regions:
+        why = _messages_in(data, a, b)
+        if why is not None:
+            return why
+    return None
+
+
+def _messages_in(data: bytes, a: int, b: int) -> str | None:
+    """Why the records in ``data[a:b]`` are not a run of whole non-message records, or None."""
+    pos = a
+    while pos < b:
+        if pos + 9 > b:
+            return f"the records at offset {pos} do not line up"
+        op, ln = _REC.unpack_from(data, pos)
+        if op == OP_MESSAGE:
+            cid = struct.unpack_from("<H", data, pos + 9)[0] if pos + 11 <= b else -1
+            return f"a message of channel {cid} at offset {pos} is in no index"
+        pos += 9 + ln
+    return None if pos == b else f"the records at offset {a} do not line up"
 
 
 def _scan_chunk(data: bytes, offset: int, path: str):
