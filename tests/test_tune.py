@@ -76,6 +76,7 @@ def test_two_workers_share_one_sqlite_study(logs, tmp_path):
         logs[:2],
         n_trials=12,
         params=["acc_noise"],
+        base=FilterConfig(acc_noise=0.6),
         folds=0,
         storage=storage,
         study_name="shared",
@@ -88,7 +89,15 @@ def test_two_workers_share_one_sqlite_study(logs, tmp_path):
     assert len(finished) >= 12
     pids = {t.user_attrs.get("worker_pid") for t in finished}
     assert len(pids) == 2, f"expected two worker processes in the study, got {pids}"
-    assert res.value <= res.baseline + 1e-12
+    # The written configuration is the study's best trial, whichever worker ran it, and its
+    # value is what that trial scored (no folds: the final study is on exactly these logs).
+    values = [t.value for t in finished]
+    assert res.value == pytest.approx(min(values), rel=1e-12)
+    assert res.config.acc_noise == study.best_params["acc_noise"]
+    # the starting configuration is the first trial, scored as the baseline
+    first = min(finished, key=lambda t: t.number)
+    assert first.params == {"acc_noise": 0.6}
+    assert first.value == pytest.approx(res.baseline, rel=1e-12)
 
 
 def test_bad_requests_are_clear_errors(logs):
