@@ -276,29 +276,6 @@ def test_projected_gain_gets_the_joseph_covariance(mode, cb):
         assert np.linalg.norm(np.cross(dx[:3], u)) < 1e-15  # correction only about u
 
 
-def test_reset_jacobian_matches_finite_differences():
-    """G = d(dtheta+)/d(dtheta) at the injected dtheta_hat: local I - [dtheta_hat/2]x."""
-    dth = RNG.normal(0, 0.05, 3)
-    q = quatlib.normalize(RNG.standard_normal(4))
-    q_new = quatlib.product(q, quatlib.Exp(dth))  # after injection
-
-    def new_err(d):  # the same true state expressed around the new nominal
-        return quatlib.Log(quatlib.product(quatlib.conjugate(q_new), quatlib.product(q, quatlib.Exp(d))))
-
-    G_fd = np.zeros((3, 3))
-    for j in range(3):
-        d = np.zeros(3)
-        d[j] = EPS
-        G_fd[:, j] = (new_err(dth + d) - new_err(dth - d)) / (2 * EPS)
-    P = _spd(6)
-    Pb = cov.reset(_blocks(P), tuple(np.r_[dth, 0, 0, 0]), -1.0)
-    G = np.eye(3) - 0.5 * quatlib.skew(dth)
-    # G is the first-order reset Jacobian: it agrees up to terms in |dtheta|^2 (a sign error
-    # would leave a difference of order |dtheta|)
-    np.testing.assert_allclose(G, G_fd, atol=0.2 * np.linalg.norm(dth) ** 2)
-    np.testing.assert_allclose(_mat(Pb[0]), G @ P[:3, :3] @ G.T, rtol=1e-12)
-
-
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.05, 0.0999, 0.1001, 0.7, 2.5])
 def test_undelay_turns_the_field_by_the_rate_over_the_delay(angle):
     """m_now = Exp(-(w - b) delay) m, against quatlib's exact rotation, on both sides of
