@@ -354,6 +354,39 @@ def test_unfinished_recording_is_read_to_its_last_record(tmp_path):
         assert "no footer" in log.provenance["index"] or "linear scan" in log.provenance["index"]
 
 
+def test_a_record_one_byte_past_the_end_is_a_truncation(tmp_path):
+    """A file without chunks cut one byte short of a Message record's end: that record's
+    length runs exactly one byte past the file. The linear scan must call it truncated (with
+    the one-line error, or, on request, read the records before it), never read the short
+    record as a message."""
+    t, gyr, _acc, datas = _encoded_imu()
+    buf = io.BytesIO()
+    w = _raw_writer(buf, use_chunking=False)
+    sid = w.register_schema(IMU, "ros2msg", schema_text(IMU).encode())
+    cid = w.register_channel("/imu", "cdr", sid)
+    for k in range(N):
+        w.add_message(cid, log_time=int(t[k]), publish_time=int(t[k]), data=datas[k])
+    w.finish()
+    raw = buf.getvalue()
+    # Message record ends, walked independently: opcode + length from the header on
+    ends, pos = [], 8
+    while pos < len(raw) - 8:
+        op, ln = raw[pos], int.from_bytes(raw[pos + 1 : pos + 9], "little")
+        pos += 9 + ln
+        if op == 0x05:
+            ends.append(pos)
+    k = 150
+    cut = ends[k] - 1  # record k (0-based) overruns the file by exactly one byte
+    path = tmp_path / "short.mcap"
+    path.write_bytes(raw[:cut])
+    with pytest.raises(LogError) as e:
+        read_log(path)
+    msg = str(e.value)
+    assert str(path) in msg and f"truncated at byte {cut}" in msg and "\n" not in msg, msg
+    log = read_log(path, repair=True)
+    assert np.array_equal(log.t_ns, t[:k]) and np.array_equal(log.gyr_b, gyr[:k])
+
+
 def test_json_imu_messages(tmp_path):
     t, gyr, acc = _motion()
     schema = {
