@@ -23,9 +23,30 @@ def sim():
     )
 
 
-def test_default_filter_tracks_the_simulated_truth(sim):
-    s = score(run_filter(sim.log).q_wb, sim.q_wb, sim.moving)
-    assert s.total < 3.0 and s.inclination < 1.5
+def test_filter_tracks_the_simulated_truth_within_its_own_uncertainty(sim):
+    """With the simulator's gyro noise (the defences against linear acceleration and
+    magnetic disturbances as configured), the attitude error against the truth is as large as
+    the filter's covariance says, within what the episodes the white-noise model does not
+    describe add: the time-averaged NEES (3 dof) between half and twice its expectation, and
+    few samples beyond 3 sigma on any axis (0.8 % for Gaussian errors). A filter that loses
+    track (a gyro bias not removed in the predict step, a wrong sign) is off by many sigma."""
+    sc = sim.config
+    cfg = FilterConfig(
+        gyr_noise=sc.gyr_noise,
+        gyr_bias_rw=sc.gyr_bias_rw,
+        init_bias_sigma=sc.gyr_bias0_sigma,
+        gyr_rate_noise=0.0,
+        mag_delay=0.0,
+        imu_delay=0.0,
+        acc_bias_gain=1.0,
+        mag_bias_gain=1.0,
+    )
+    r = run_filter(sim.log, cfg, store_cov=True)
+    sel = sim.log.t_s > 10.0  # after the initial transient
+    e = quatlib.Log(quatlib.product(quatlib.conjugate(r.q_wb), sim.q_wb))[sel]  # local error
+    nees = np.einsum("ni,ni->n", e, np.linalg.solve(r.cov[sel, :3, :3], e[..., None])[..., 0])
+    assert 1.5 < nees.mean() < 6.0, nees.mean()
+    assert np.mean(np.any(np.abs(e) > 3.0 * r.sigma[sel, :3], axis=1)) < 0.02
 
 
 @pytest.mark.parametrize("error", ["local", "global"])
@@ -44,15 +65,19 @@ def test_hamilton_and_jpl_give_the_same_attitude_on_broad(broad_trial, mag_mode)
     assert quatlib.angle_between(h.q_wb, j.q_wb).max() < 1e-9
 
 
-def test_local_and_global_error_agree_closely(broad_trial):
-    loc = run_filter(broad_trial, FilterConfig(error="local"))
-    glo = run_filter(broad_trial, FilterConfig(error="global"))
-    # different linearisation points, same physics: far below the estimation error itself
-    assert np.degrees(quatlib.angle_between(loc.q_wb, glo.q_wb)).max() < 0.05
+@pytest.mark.parametrize("mag_mode", ["heading", "vector"])
+def test_local_and_global_error_agree_closely(broad_trial, mag_mode):
+    """The same filter written with a body-frame or a world-frame error: the same decisions on
+    every sample and the same attitude to rounding (1e-9 deg over this minute; a reset or
+    transition sign wrong in one of them shows up at 1e-3 deg and more)."""
+    loc = run_filter(broad_trial, FilterConfig(error="local", mag_mode=mag_mode))
+    glo = run_filter(broad_trial, FilterConfig(error="global", mag_mode=mag_mode))
+    np.testing.assert_array_equal(loc.flags, glo.flags)
+    assert np.degrees(quatlib.angle_between(loc.q_wb, glo.q_wb)).max() < 1e-7
     gt = broad_trial.truth_at_samples()
     a = score(loc.q_wb, gt, broad_trial.score_mask)
     b = score(glo.q_wb, gt, broad_trial.score_mask)
-    assert abs(a.total - b.total) < 0.02
+    assert abs(a.total - b.total) < 1e-7
 
 
 def _step_through(log, config, individual: bool) -> np.ndarray:

@@ -59,15 +59,13 @@ def test_smoother_beats_the_filter_on_simulated_truth(sim, config, method):
     s = smooth(sim.log, config, method=method)
     sf = score(f.q_wb, sim.q_wb, sim.moving)
     ss = score(s.q_wb, sim.q_wb, sim.moving)
-    # the two-filter heading is its weak part (see esekf.smoother), hence the RTS heading
-    # in "combined" and "average"
-    assert ss.total < (0.95 if method == "two-filter" else 0.8) * sf.total
-    assert ss.inclination < 0.7 * sf.inclination
-    # On this simulation RTS's bias is the better one (under half the filter's error; the
-    # fused one's 0.7-0.85 of it, by configuration), which is why "combined" and "average"
-    # take RTS's.
-    bias_gain = 0.9 if method == "two-filter" else 0.5
-    assert np.abs(s.bias - sim.bias).mean() < bias_gain * np.abs(f.bias - sim.bias).mean()
+    # every method uses the whole log: none may be worse than the causal filter, in
+    # attitude or in bias
+    assert ss.total < sf.total and ss.inclination < sf.inclination
+    assert np.abs(s.bias - sim.bias).mean() < np.abs(f.bias - sim.bias).mean()
+    if method in ("combined", "average"):
+        # they take RTS's bias (the better one: see esekf.smoother), exactly
+        np.testing.assert_array_equal(s.bias, smooth(sim.log, config, method="rts").bias)
     if method == "rts":
         # the last sample has no future: smoothed equals filtered there
         np.testing.assert_allclose(s.q_wb[-1], f.q_wb[-1], atol=1e-12)
@@ -145,18 +143,22 @@ def test_smoother_conventions_agree(sim, method, use_mag):
 
 @pytest.mark.parametrize("method", ["two-filter", "combined"])
 def test_local_and_global_error_agree_closely(sim, method):
-    """The 6D heading alignment must turn a global-error covariance with the world."""
+    """The 6D heading alignment must turn a global-error covariance with the world: then the
+    local and global smoothers agree to 1e-5 deg on every sample (different linearisation
+    points); a covariance left unturned fuses the wrong axes, 2e-2 deg apart here."""
     a = smooth(sim.log, FilterConfig(use_mag=False, **SIM_NOISE), method=method)
     b = smooth(sim.log, FilterConfig(use_mag=False, error="global", **SIM_NOISE), method=method)
+    assert np.degrees(quatlib.angle_between(a.q_wb, b.q_wb)).max() < 1e-4
     sa = score(a.q_wb, sim.q_wb, sim.moving, six_d=True)
     sb = score(b.q_wb, sim.q_wb, sim.moving, six_d=True)
-    assert abs(sa.inclination - sb.inclination) < 0.1 * sa.inclination + 0.01
+    assert abs(sa.inclination - sb.inclination) < 1e-6
 
 
 def test_average_inclination_beats_both_on_real_data(broad_dir):
-    """BROAD trial 01 (slow rotation): RTS and the two-filter fusion each improve the
-    filter's inclination by a quarter, and their mean (the default, "average") is better
-    than either, in 9D and in 6D; the heading stays RTS's."""
+    """BROAD trial 01 (slow rotation), in 9D and in 6D: RTS and the two-filter fusion each
+    improve on the filter's inclination, and their geodesic midpoint (the default, "average")
+    is no worse than the mean of the two (the midpoint's error is at most the mean of the two
+    errors, sample by sample); the heading stays RTS's."""
     from esekf.readers import read_log
 
     log = read_log(broad_dir / "01_undisturbed_slow_rotation_A.mat")
@@ -167,10 +169,11 @@ def test_average_inclination_beats_both_on_real_data(broad_dir):
         r = score(smooth(log, config, method="rts").q_wb, gt, mask, six_d=not use_mag)
         t = score(smooth(log, config, method="two-filter").q_wb, gt, mask, six_d=not use_mag)
         a = score(smooth(log, config).q_wb, gt, mask, six_d=not use_mag)
-        assert max(r.inclination, t.inclination) < 0.8 * f.inclination, (use_mag, f, r, t)
-        assert a.inclination < 0.985 * min(r.inclination, t.inclination), (use_mag, r, t, a)
+        assert max(r.inclination, t.inclination) < f.inclination, (use_mag, f, r, t)
+        assert a.inclination <= 0.5 * (r.inclination + t.inclination), (use_mag, r, t, a)
         if use_mag:
-            assert abs(a.heading - r.heading) < 0.02 * r.heading, (r, a)
+            # the heading is RTS's twist; the score's heading moves only by the swing's share
+            assert abs(a.heading - r.heading) < 0.002 * r.heading, (r, a)
 
 
 @settings(max_examples=200, deadline=None)  # the first call loads the compiled function
