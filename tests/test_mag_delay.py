@@ -22,6 +22,25 @@ def lagging():
     return simulate(SimConfig(seed=11, mag_delay_s=0.03, **FAST))
 
 
+@pytest.fixture(scope="module")
+def prompt():
+    """The same motion, noise and truth as ``lagging`` (the delay draws nothing from the
+    random generator), with a magnetometer that does not lag: what compensation must reach."""
+    return simulate(SimConfig(seed=11, mag_delay_s=0.0, **FAST))
+
+
+# the simulated gyro; the disturbance detectors set here, not taken from the defaults
+SIM = FilterConfig(
+    gyr_noise=2e-4,
+    gyr_bias_rw=2e-5,
+    gyr_rate_noise=0.0,
+    imu_delay=0.0,
+    mag_delay=0.0,
+    mag_norm_tol=0.48,
+    mag_dip_tol=0.068,
+)
+
+
 @pytest.mark.parametrize("delay_s", [0.0, 0.006, 0.016])
 def test_estimate_recovers_the_simulated_delay(delay_s):
     sim = simulate(SimConfig(seed=3, mag_delay_s=delay_s, **FAST))
@@ -30,34 +49,45 @@ def test_estimate_recovers_the_simulated_delay(delay_s):
     assert d.used_s > 20.0
 
 
-def test_compensation_removes_the_heading_error_of_a_late_magnetometer(lagging):
+def test_compensation_removes_the_heading_error_of_a_late_magnetometer(lagging, prompt):
+    """Compensating the known 30 ms lag gives what the same filter gives with a magnetometer
+    that does not lag (the compensation turns the field by this sample's rate, first order
+    in the rate change over the lag: a few per cent of the heading error); twice the lag is
+    as wrong as none."""
     gt, mask = lagging.q_wb, lagging.moving
-    config = FilterConfig(gyr_noise=2e-4, gyr_bias_rw=2e-5)
-    runs = {d: run_filter(lagging.log, config.with_overrides(mag_delay=d)) for d in (0.0, 0.03, 0.06)}
-    late, fixed, double = (score(runs[d].q_wb, gt, mask) for d in (0.0, 0.03, 0.06))
-    assert fixed.heading < 0.7 * late.heading, (late, fixed)
+    np.testing.assert_array_equal(prompt.q_wb, gt)
+    runs = {d: run_filter(lagging.log, SIM.with_overrides(mag_delay=d)) for d in (0.0, 0.03, 0.06)}
+    ref = run_filter(prompt.log, SIM)
+    late, fixed, double, best = (score(r.q_wb, gt, mask) for r in (runs[0.0], runs[0.03], runs[0.06], ref))
+    assert abs(fixed.heading - best.heading) < 0.05 * best.heading, (fixed, best)
+    assert late.heading > 1.5 * best.heading  # the lag matters on this motion
     # compensating twice the delay is as wrong as none: the sign and the size are right
     assert double.heading > late.heading
-    # the dip the filter sees stops moving with the turns, so the clean field is used again
+    # the dip the filter sees stops moving with the turns, so the clean field is used again:
+    # as often as without a lag, where the uncompensated field is often taken as disturbed
 
     def dip_rms(r):
         used = mask & r.flag("mag_used")
         return float(np.sqrt(np.mean(r.mag_dip_dev[used] ** 2)))
 
     assert dip_rms(runs[0.03]) < 0.5 * dip_rms(runs[0.0])
-    assert runs[0.03].flag("mag_used")[mask].mean() > 0.95 > 0.6 > runs[0.0].flag("mag_used")[mask].mean()
+    used = {
+        k: r.flag("mag_used")[mask].mean() for k, r in (("fixed", runs[0.03]), ("ref", ref), ("no", runs[0]))
+    }
+    assert abs(used["fixed"] - used["ref"]) < 0.01 and used["no"] < used["ref"] - 0.1, used
 
 
-def test_smoother_compensates_in_both_directions(lagging):
+def test_smoother_compensates_in_both_directions(lagging, prompt):
     """The backward pass sees the field ahead of the gyro: the delay turns sign there (were
-    it compensated the forward way, the backward filter would see twice the lag)."""
+    it compensated the forward way, the backward filter would see twice the lag). Each
+    smoother with the lag compensated does what it does on the magnetometer without one."""
     gt, mask = lagging.q_wb, lagging.moving
-    config = FilterConfig(gyr_noise=2e-4, gyr_bias_rw=2e-5)
     for method in ("rts", "two-filter", "combined"):
-        late = score(smooth(lagging.log, config, method=method).q_wb, gt, mask)
-        comp = config.with_overrides(mag_delay=0.03)
-        fixed = score(smooth(lagging.log, comp, method=method).q_wb, gt, mask)
-        assert fixed.heading < 0.8 * late.heading, (method, late, fixed)
+        late = score(smooth(lagging.log, SIM, method=method).q_wb, gt, mask)
+        fixed = score(smooth(lagging.log, SIM.with_overrides(mag_delay=0.03), method=method).q_wb, gt, mask)
+        best = score(smooth(prompt.log, SIM, method=method).q_wb, gt, mask)
+        assert abs(fixed.heading - best.heading) < 0.02 * best.heading, (method, fixed, best)
+        assert late.heading > 1.5 * best.heading, (method, late, best)
 
 
 def test_no_magnetometer_or_no_turning_is_a_clear_error():
