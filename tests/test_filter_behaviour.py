@@ -170,8 +170,10 @@ def test_hostile_samples_are_flagged_never_propagated(sim):
     assert r.flag("acc_bad")[np.r_[bad["an"], bad["ai"], np.arange(200, 210), np.arange(300, 310)]].all()
     assert r.flag("mag_bad")[np.r_[bad["mn"], bad["mi"], np.arange(400, 410)]].all()
     assert r.flag("gyr_bad").sum() == 80  # nothing else
-    # the attitude survives it: the bad samples are held or skipped, not integrated
-    assert score(r.q_wb, sim.q_wb, sim.moving).total < 3.0
+    # the attitude survives it: the bad samples (2 % of them) are held or skipped, not
+    # integrated, so the error is nearly that of the clean log
+    clean = score(run_filter(log, FilterConfig()).q_wb, sim.q_wb, sim.moving).total
+    assert score(r.q_wb, sim.q_wb, sim.moving).total < clean + 0.1
 
 
 def test_saturated_gyro_is_flagged(sim):

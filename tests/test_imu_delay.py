@@ -26,11 +26,24 @@ def lagging():
     return simulate(SimConfig(seed=5, imu_delay_s=LAG_S, **FAST))
 
 
-def test_compensation_removes_the_error_of_a_lagging_imu(lagging):
+@pytest.fixture(scope="module")
+def prompt():
+    """The same sensor samples as ``lagging`` (the delay moves only the truth), with the
+    truth of an IMU that does not lag: what compensation must reach."""
+    return simulate(SimConfig(seed=5, imu_delay_s=0.0, **FAST))
+
+
+def test_compensation_removes_the_error_of_a_lagging_imu(lagging, prompt):
+    """With the known lag compensated, the error is what the same filter makes on an IMU
+    without a lag (within the few per cent that carrying the attitude forward by one
+    sample's rate, first order, leaves), instead of five times that."""
     gt, mask = lagging.q_wb, lagging.moving
+    np.testing.assert_array_equal(prompt.log.gyr_b, lagging.log.gyr_b)
     runs = {d: run_filter(lagging.log, SIM.with_overrides(imu_delay=d)) for d in (0.0, LAG_S, 2 * LAG_S)}
     late, fixed, double = (score(runs[d].q_wb, gt, mask) for d in (0.0, LAG_S, 2 * LAG_S))
-    assert fixed.total < 0.3 * late.total, (late, fixed)
+    best = score(run_filter(prompt.log, SIM).q_wb, prompt.q_wb, mask)
+    assert abs(fixed.total - best.total) < 0.05 * best.total, (fixed, best)
+    assert late.total > 2.0 * best.total, (late, best)  # the lag matters on this motion
     assert fixed.inclination < 0.2 * late.inclination, (late, fixed)
     # twice the lag is about as wrong as none: the sign and the size are right
     assert double.total > 0.8 * late.total
@@ -56,12 +69,14 @@ def test_the_report_is_the_state_turned_by_the_rate_less_the_bias(lagging, kw):
     assert turned.max() > 0.5 * d * np.linalg.norm(log.gyr_b, axis=1).max()
 
 
-def test_smoother_compensates_the_lag(lagging):
+def test_smoother_compensates_the_lag(lagging, prompt):
     gt, mask = lagging.q_wb, lagging.moving
     for method in ("rts", "two-filter", "combined"):
         late = score(smooth(lagging.log, SIM, method=method).q_wb, gt, mask)
         fixed = score(smooth(lagging.log, SIM.with_overrides(imu_delay=LAG_S), method=method).q_wb, gt, mask)
-        assert fixed.total < 0.3 * late.total, (method, late, fixed)
+        best = score(smooth(prompt.log, SIM, method=method).q_wb, prompt.q_wb, mask)
+        assert abs(fixed.total - best.total) < 0.03 * best.total, (method, fixed, best)
+        assert late.total > 2.0 * best.total, (method, late, best)
 
 
 def test_a_delay_in_seconds_is_refused():
