@@ -174,6 +174,38 @@ def test_magnetic_disturbance_is_rejected_and_the_heading_kept(sim):
     assert head_off[dist].max() > 10.0
 
 
+def test_turned_field_is_gated_then_forced_with_the_heading_reopened(sim):
+    """From t = 12 s the field is turned 30 deg about the vertical (norm and dip unchanged,
+    so the disturbance detectors cannot see it): the heading NIS gate rejects it, and after
+    mag_gate_timeout of continuous rejection one sample is taken with the heading variance
+    reopened (it grows instead of shrinking); the filter then follows the new field."""
+    t = sim.log.t_s
+    timeout = 2.0
+    turned = t >= 12.0
+    dip = np.radians(SC.mag_dip_deg)
+    turn = quatlib.Exp(np.array([0.0, 0.0, np.radians(30.0)]))
+    m_w = quatlib.rotate(turn, SC.mag_norm * np.array([0.0, np.cos(dip), -np.sin(dip)]))
+    mag = sim.log.mag_b.copy()
+    rng = np.random.default_rng(3)
+    mag[turned] = _in_body(sim, turned, m_w) + rng.normal(0.0, SC.mag_noise, (int(turned.sum()), 3))
+    r = _run(sim, matched(SC, mag_gate=7.5, mag_gate_timeout=timeout), mag=mag)
+    assert not r.flag("mag_disturbed")[turned].any()
+    forced = np.flatnonzero(r.flag("mag_forced"))
+    assert forced.size == 1
+    k = forced[0]
+    dt = 1.0 / SC.rate_hz
+    assert 12.0 + timeout - 0.5 * dt <= t[k] <= 12.0 + timeout + 1.5 * dt
+    assert r.flag("mag_gated")[turned & (t < t[k])].all()
+    assert r.mag_nis[turned & (t < t[k])].min() > 7.5
+    up = quatlib.to_matrix(r.q_wb)[:, 2, :]
+    head_var = np.einsum("ni,nij,nj->n", up, r.cov[:, :3, :3], up)
+    assert head_var[k] > 10.0 * head_var[k - 1]
+    # afterwards the heading is the turned field's: 30 deg off the truth, and used
+    _, head, _ = error_angles_deg(r.q_wb, sim.q_wb)
+    assert abs(head[-1] - 30.0) < 1.0
+    assert r.flag("mag_used")[t > t[k] + 1.0].mean() > 0.99
+
+
 def test_a_new_stable_field_becomes_the_reference(sim):
     """From t = 12 s the field is 30 % stronger for good (the sensor moved to another
     place, same direction): it is marked disturbed for mag_newref_time, then taken as the new
