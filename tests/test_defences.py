@@ -47,6 +47,16 @@ def matched(sc: SimConfig, **kw) -> FilterConfig:
         "mag_dip_tol": 0.05,
         "mag_newref_time": 60.0,
         "zru_noise": sc.gyr_noise * np.sqrt(sc.rate_hz),  # per-sample gyro std
+        "zru_period": 0.1,
+        # what a forced update reopens
+        "init_tilt_sigma": 0.05,
+        "init_heading_sigma": 0.2,
+        # rest detection, for the simulator's noise
+        "rest_gyr": 0.021,
+        "rest_acc": 0.4,
+        "rest_max_rate": 0.1,
+        "rest_time": 1.63,
+        "rest_tau": 0.5,
     }
     base.update(kw)
     return FilterConfig(**base)
@@ -240,7 +250,7 @@ def test_zero_rate_update_is_consistent_at_rest():
     for seed in range(runs):
         sc = SimConfig(duration_s=30.0, rate_hz=100.0, seed=seed, rest_start_s=30.0, rest_end_s=0.0)
         sim = simulate(sc)
-        cfg = matched(sc, use_mag=False, acc_gate=0.0, zru_period=0.1)
+        cfg = matched(sc, use_mag=False, acc_gate=0.0)
         r = run_filter(sim.log, cfg, store_cov=True)
         assert r.flag("rest").mean() > 0.9 and r.flag("zru_used").sum() > 200
         sel = sim.log.t_s > 5.0
