@@ -50,7 +50,8 @@ def instrumented(logs):
 
 def test_each_fold_trains_only_on_its_training_logs(logs, instrumented):
     """The calls come in order: each fold's study (its training logs only), then that fold's
-    best configuration on its held-out logs, then the final study on all logs."""
+    best configuration and the starting one on its held-out logs, then the final study on all
+    logs."""
     res, calls = instrumented
     names = [log.name for log in logs]
     folds = make_folds(names, 2)
@@ -67,7 +68,8 @@ def test_each_fold_trains_only_on_its_training_logs(logs, instrumented):
         for logs_seen, _ in study_calls:
             assert logs_seen == train_names, f"fold {f} trained on {logs_seen}, held out {held_names}"
         assert sum(k for _, k in study_calls) == 6  # all the fold's trials, on those logs
-        assert calls[i] == (held_names, 1)  # the fold's one configuration, scored held out
+        # the fold's configuration and the starting one, scored held out
+        assert calls[i] == (held_names, 2)
         i += 1
     # what is left is the final study and the written configuration, on every log
     assert calls[i:] and all(logs_seen == tuple(names) for logs_seen, _ in calls[i:])
