@@ -273,7 +273,7 @@ def _classify(path, intact: tuple, **kw) -> tuple[str, str]:
         return "BAD exception", f"{type(e).__name__}: {e}"
     finally:
         signal.alarm(0)
-    said = tuple(log.notices) + tuple(str(r) for r in log.repairs)
+    said = tuple(log.notices) + tuple(log.remarks) + tuple(str(r) for r in log.repairs)
     got = _signature(log)
     if _same(got, intact):
         return ("same, with a notice" if said else "same"), "; ".join(said)

@@ -117,7 +117,9 @@ def test_all_zero_quaternions_are_left_out(tmp_path: Path) -> None:
     assert "/ground_truth/odom" in notice
     assert "300 of 300 orientations are not unit quaternions (all zero)" in notice
     # Named, its content is an error (as every named input is), or with --repair unknown samples.
-    with pytest.raises(LogError, match="topic /ground_truth/odom, sample 0: ground-truth orientation is not"):
+    with pytest.raises(
+        LogError, match="topic /ground_truth/odom, sample index 0: ground-truth orientation is not"
+    ):
         read_log(path, truth_topic="/ground_truth/odom")
     repaired = read_log(path, truth_topic="/ground_truth/odom", repair=True)
     assert repaired.truth is not None and not repaired.truth.valid.any()

@@ -456,7 +456,9 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         )
         movement = read_topic(mf, choice.movement, src) if choice.movement else None
         read = [(choice.imu, imu)] + [
-            (i, d) for i, d in ((choice.mag, mag), (choice.truth, truth), (choice.movement, movement)) if i
+            (i, d)
+            for i, d in ((choice.mag, mag), (truth.topic, truth.data), (choice.movement, movement))
+            if i and d is not None
         ]
         notices = _completeness(mf, read)
 

@@ -75,6 +75,7 @@ class TruthOutcome:
     topic: TopicInfo | None  # the topic it came from
     why: str | None  # for the provenance: why this topic, or why none
     notice: str | None  # one line for the user when ground truth was left out
+    data: Any = None  # the topic's decoded messages, when they were read (for the counts)
 
 
 def read_truth(
@@ -101,15 +102,25 @@ def read_truth(
             return TruthOutcome(None, None, None, None)
         q = data.columns["q_xyzw"][:, [3, 0, 1, 2]]
         gt = ground_truth(times(data), q, _frame(data), repair, repairs, src, info.topic)
-        return TruthOutcome(gt, info, None, None)
+        return TruthOutcome(gt, info, None, None, data)
     try:
         data = read(mf, info, src)
         t = times(data)
         q = data.columns["q_xyzw"][:, [3, 0, 1, 2]]
+        fixed: list[Repair] = []
+        mended = None
+        if repair:
+            # --repair mends a chosen reference as it mends a named one (repeated stamps
+            # dropped, broken rows unknown) before its content is judged
+            mended = ground_truth(t, q, _frame(data), True, fixed, src, info.topic)
+            t, q = mended.t_ns, mended.q_rb_wxyz
         doubt = content_doubt(t, q, t_imu)
         if doubt is None:
-            gt = ground_truth(t, q, _frame(data), False, [], src, info.topic)
-            return TruthOutcome(gt, info, pick.why, None)
+            if mended is None:
+                mended = ground_truth(t, q, _frame(data), False, [], src, info.topic)
+            gt = mended
+            repairs.extend(fixed)
+            return TruthOutcome(gt, info, pick.why, None, data)
     except LogError as e:  # ground truth is optional: a broken candidate is let go
         doubt = e.problem
     why = f"{info.topic} ({info.schema_name}): {doubt}"
