@@ -51,12 +51,14 @@ trials with the shipped defaults (docs/benchmarks.md), mean RMSE in degrees.
   that scores best is half a sample for it, 0.75 for the forward filter). With the lag
   compensated, RTS gained 0.18 and the fusion 0.08.
 
-Memory: at most about 1.7 kB per sample (six 6x6 matrices), so a 1M-sample log needs 1.7 GB.
+Memory: what the forward filter's results take (see :func:`smooth`: the backward sweep
+holds the 6x6 matrices of one segment at a time, and runs the forward filter twice).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit
@@ -148,11 +150,10 @@ def _matmul(A, B, out):
 
 @njit(cache=True)
 def _backward(q_post, b_post, P_post, x_prior, P_prior, F, global_error, q_s, b_s, P_s):
-    """RTS backward pass (see the module docstring); quaternions Hamilton q_wb."""
-    n = q_post.shape[0]
-    q_s[n - 1] = q_post[n - 1]
-    b_s[n - 1] = b_post[n - 1]
-    P_s[n - 1] = P_post[n - 1]
+    """RTS backward pass (see the module docstring) over rows n-2 .. 0, from the smoothed
+    row n-1 the caller has set (the posterior at the log's end, or the first row of the
+    segment after); quaternions Hamilton q_wb."""
+    n = q_s.shape[0]
     e = np.empty(6)
     d = np.empty(6)
     L = np.zeros((6, 6))
@@ -354,29 +355,16 @@ def _reversed(t_ns, gyr, acc, mag, mag_new):
     return t_ns[-1] - t_ns[::-1] + t_ns[0], c(g_r), c(acc[::-1]), m_r, mn_r
 
 
-def _backward_filter(log: ImuLog, config: FilterConfig):
-    """The filter over the reversed log, returned in forward order with the bias (and its
-    cross-covariance) in the forward sign."""
-    from esekf.run import run_arrays
-
-    mag, mag_new = (log.mag_b, log.mag_new) if config.use_mag else (None, None)
-    t_r, g_r, a_r, m_r, mn_r = _reversed(log.t_ns, log.gyr_b, log.acc_b, mag, mag_new)
-    # a field that lags the gyro forwards is ahead of it backwards
-    # the state itself, not the reported attitude: smooth() carries the fused result over
-    # imu_delay once, forwards
-    back = config.with_overrides(mag_delay=-config.mag_delay, imu_delay=0.0)
-    r = run_arrays(t_r, g_r, a_r, m_r, mn_r, back, store_cov=True)
-    cov = r.cov[::-1].copy()
-    cov[:, 0:3, 3:6] *= -1.0
-    cov[:, 3:6, 0:3] *= -1.0
-    return np.ascontiguousarray(r.q_wb[::-1]), np.ascontiguousarray(-r.bias[::-1]), cov
+def _heading_turn(q_f_last, q_b_last):
+    """The turn about the world vertical that puts the backward trajectory's heading onto
+    the forward one at the last sample (6D: the backward filter's heading is arbitrary and
+    unobservable)."""
+    e = quatlib.product(q_f_last, quatlib.conjugate(q_b_last))
+    return quatlib.Exp(np.array([0.0, 0.0, 2.0 * np.arctan2(e[3], e[0])]))
 
 
-def _align_heading(q_f_last, q_b, P_b, global_error):
-    """Turn the backward trajectory about the world vertical onto the forward heading at the
-    last sample (6D: the backward filter's heading is arbitrary and unobservable)."""
-    e = quatlib.product(q_f_last, quatlib.conjugate(q_b[-1]))
-    turn = quatlib.Exp(np.array([0.0, 0.0, 2.0 * np.arctan2(e[3], e[0])]))
+def _turned(turn, q_b, P_b, global_error):
+    """q_b and P_b turned by ``turn`` (see :func:`_heading_turn`)."""
     q_b = quatlib.product(turn, q_b)
     if global_error:
         # a world-frame error turns with the world: Rz P Rz^T on the attitude rows/columns
@@ -386,7 +374,21 @@ def _align_heading(q_f_last, q_b, P_b, global_error):
     return np.ascontiguousarray(q_b), P_b
 
 
-def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "average") -> Results:
+def _diag(P):
+    return np.einsum("nii->ni", P).copy()  # einsum gives a view of the diagonals
+
+
+SEGMENT = 1 << 15  # samples whose matrices the backward sweep holds at a time
+
+
+def smooth(
+    log: ImuLog,
+    config: FilterConfig | None = None,
+    *,
+    method: str = "average",
+    progress: Callable[[int, int], None] | None = None,
+    segment: int = SEGMENT,
+) -> Results:
     """Smoothed attitude, bias and sigma per sample over a whole log (see the module
     docstring). method: ``"average"`` (default: the mean inclination of RTS and the
     two-filter fusion, with the RTS heading and bias), ``"combined"`` (the two-filter
@@ -394,75 +396,157 @@ def smooth(log: ImuLog, config: FilterConfig | None = None, *, method: str = "av
     attitude's from the fused two-filter covariance (RTS's for ``"rts"``; for ``"average"``
     the mean of the two variances, a bound on the midpoint's whatever the two errors'
     correlation), the bias's from the method that gave the bias. The innovations and flags
-    are the forward pass's."""
-    from esekf.kernel.loop import new_state, run_log_recording, time_steps
+    are the forward pass's.
+
+    Memory. The forward pass keeps only its state at the start of every ``segment``
+    samples; the backward sweep then takes the segments last to first, runs the forward
+    filter again over one from its checkpoint (the same compiled loop from the same state:
+    the same numbers) to get the matrices RTS needs, and the backward filter and the fusion
+    over it. So the matrices are held for one segment, and the whole log costs what the
+    forward filter's results cost, whatever ``segment`` is (the results are identical).
+    progress: called with (done, total) over both sweeps.
+    """
+    from esekf.kernel.loop import new_state, run_log, run_log_recording
 
     if method not in METHODS:
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if segment < 1:
+        raise ValueError(f"segment: expected at least 1 sample, got {segment}")
     config = config or FilterConfig()
     if not log.has_mag and config.use_mag:
         config = config.with_overrides(use_mag=False)
     n = len(log)
     p = config.to_params()
     global_error = config.error == "global"
-    x, P, aux, rec = new_state(p)
-    dt = time_steps(log.t_ns)
-    mag = log.mag_b if config.use_mag else np.zeros((0, 3))
-    mag_new = log.mag_new if config.use_mag else np.zeros(0, dtype=np.bool_)
-    q = np.empty((n, 4))
-    b = np.empty((n, 3))
+    t, gyr, acc = log.t_ns, log.gyr_b, log.acc_b
+    mag = log.mag_b if config.use_mag else None
+    mag_new = log.mag_new if config.use_mag else None
+    no_mag, no_mag_new = np.zeros((0, 3)), np.zeros(0, dtype=np.bool_)
+    rts, fused = method != "two-filter", method != "rts"
+    report = progress or (lambda done, total: None)
+
+    def dt_into(a: int, e: int) -> np.ndarray:
+        """Seconds into samples a..e-1 (0 for the first), as esekf.kernel.loop.time_steps."""
+        d = np.zeros(e - a)
+        lo = max(a, 1)
+        d[lo - a :] = np.diff(t[lo - 1 : e]).astype(np.float64) * 1e-9
+        return d
+
+    def forward(a: int, e: int, state, qf, bf, recs_out, flags_out) -> None:
+        m = e - a
+        run_log_recording(
+            dt_into(a, e), gyr[a:e], acc[a:e], no_mag if mag is None else mag[a:e],
+            no_mag_new if mag is None else mag_new[a:e], p, *state, qf[:m], bf[:m], recs_out,
+            flags_out, P_post[:m], x_prior[:m], P_prior[:m], F[:m],
+        )
+
+    # one segment's work space; row m holds the sample after the segment
+    rows = min(segment, n) + 1
+    qf, bf = np.empty((rows, 4)), np.empty((rows, 3))
+    P_post, x_prior = np.empty((rows, 6, 6)), np.empty((rows, 7))
+    P_prior, F = np.empty((rows, 6, 6)), np.empty((rows, 6, 6))
+    q_out, b_out, var = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 6))
     recs = np.empty((n, layout.N_REC))
     flags = np.empty(n, dtype=np.uint32)
-    P_post = np.empty((n, 6, 6))
-    x_prior = np.empty((n, 7))
-    P_prior = np.empty((n, 6, 6))
-    F = np.empty((n, 6, 6))
+    starts = list(range(0, n, segment))
+
     start = time.perf_counter()
-    run_log_recording(
-        dt, log.gyr_b, log.acc_b, mag, mag_new, p, x, P, aux, rec, q, b, recs, flags, P_post, x_prior,
-        P_prior, F,
-    )
-    # The JPL state q_bw holds the numbers of the Hamilton q_wb: both passes work on those.
-    if method != "two-filter":
-        q_r = np.empty_like(q)
-        b_r = np.empty_like(b)
-        P_r = np.empty_like(P_post)
-        _backward(q, b, P_post, x_prior, P_prior, F, global_error, q_r, b_r, P_r)
-    del F, x_prior
-    if method == "rts":
-        q_s, b_s, P_s = q_r, b_r, P_r
-    else:
-        q_b, b_b, P_b = _backward_filter(log, config)
-        if not config.use_mag:
-            q_b, P_b = _align_heading(q[-1], q_b, P_b, global_error)
-        q_s = np.empty_like(q)
-        b_s = np.empty_like(b)
-        P_s = P_prior  # free once the RTS pass is done: reuse its memory
-        _fuse(q, b, P_post, q_b, b_b, P_b, global_error, q_s, b_s, P_s)
-    var = np.einsum("nii->ni", P_s).copy()  # einsum gives a view of the diagonals
-    if method == "average":
-        # the geodesic midpoint; (P_a + P_b) / 2 bounds the midpoint's variance whatever
-        # the two errors' correlation, since ((s_a + s_b) / 2)^2 <= (s_a^2 + s_b^2) / 2
-        e = quatlib.Log(quatlib.product(quatlib.conjugate(q_r), q_s))
-        mid = quatlib.normalize(quatlib.product(q_r, quatlib.Exp(0.5 * e)))
-        _with_heading_of(mid, q_r, q_s)  # the RTS heading, as for "combined"
-        var[:, 0:3] = 0.5 * (var[:, 0:3] + np.einsum("nii->ni", P_r[:, 0:3, 0:3]))
-    elif method == "combined":
-        _with_heading_of(q_s.copy(), q_r, q_s)
-    if method in ("average", "combined"):
-        # the bias (and its sigma) from RTS: better than the fused one on simulated truth
-        b_s = b_r
-        var[:, 3:6] = np.einsum("nii->ni", P_r[:, 3:6, 3:6])
-    q_s = carried(q_s, b_s, log.gyr_b, config.imu_delay, offline=True)
+    state = new_state(p)
+    checkpoints = []
+    for a in starts:
+        e = min(n, a + segment)
+        checkpoints.append(tuple(s.copy() for s in state))
+        forward(a, e, state, qf, bf, recs[a:e], flags[a:e])
+        report(e, 2 * n)
+
+    recs_tmp, flags_tmp = np.empty((rows, layout.N_REC)), np.empty(rows, dtype=np.uint32)
+    if rts:
+        q_r, b_r, P_r = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 6, 6))
+    if fused:
+        # the filter over the reversed log: a field that lags the gyro forwards is ahead of
+        # it backwards; the state itself, not the reported attitude (the result is carried
+        # over imu_delay once, forwards, below)
+        back = config.with_overrides(mag_delay=-config.mag_delay, imu_delay=0.0)
+        p_b = back.to_params()
+        state_b = new_state(p_b)
+        qb, bb, varb = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 6))
+        covb = np.empty((rows, 6, 6))
+        q2, b2, P2 = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 6, 6))
+        turn = None
+    after = None  # the sample after the segment: its prior, transition and RTS estimate
+    final_P = None
+    for s in range(len(starts) - 1, -1, -1):
+        a = starts[s]
+        e = min(n, a + segment)
+        m = e - a
+        forward(a, e, tuple(c.copy() for c in checkpoints[s]), qf, bf, recs_tmp[:m], flags_tmp[:m])
+        if rts:
+            if after is None:  # the log's last sample: smoothed = filtered
+                q_r[m - 1], b_r[m - 1], P_r[m - 1] = qf[m - 1], bf[m - 1], P_post[m - 1]
+                k = m
+            else:
+                x_prior[m], P_prior[m], F[m], q_r[m], b_r[m], P_r[m] = after
+                k = m + 1
+            _backward(qf[:k], bf[:k], P_post[:k], x_prior[:k], P_prior[:k], F[:k], global_error,
+                      q_r[:k], b_r[:k], P_r[:k])
+            after = tuple(v[0].copy() for v in (x_prior, P_prior, F, q_r, b_r, P_r))
+        if fused:
+            # samples e-1 .. a backwards: the step into forward sample i (from i+1)
+            # integrates -gyr[i+1] over the interval t[i+1] - t[i] (see _reversed)
+            i = np.arange(e - 1, a - 1, -1)
+            i_next = np.minimum(i + 1, n - 1)
+            run_log(
+                (t[i_next] - t[i]).astype(np.float64) * 1e-9, -gyr[i_next], acc[i],
+                no_mag if mag is None else mag[i], no_mag_new if mag is None else mag_new[i],
+                p_b, *state_b, qb[:m], bb[:m], varb[:m], recs_tmp[:m], flags_tmp[:m], covb[:m],
+            )
+            # forward order, the bias (and its cross-covariance) in the forward sign
+            q_b = np.ascontiguousarray(qb[:m][::-1])
+            b_b = np.ascontiguousarray(-bb[:m][::-1])
+            P_b = covb[:m][::-1].copy()
+            P_b[:, 0:3, 3:6] *= -1.0
+            P_b[:, 3:6, 0:3] *= -1.0
+            if not config.use_mag:
+                if turn is None:
+                    turn = _heading_turn(qf[m - 1], q_b[-1])
+                q_b, P_b = _turned(turn, q_b, P_b, global_error)
+            _fuse(qf[:m], bf[:m], P_post[:m], q_b, b_b, P_b, global_error, q2[:m], b2[:m], P2[:m])
+        if final_P is None:
+            final_P = (P2 if fused else P_r)[m - 1].copy()
+        if method == "rts":
+            q_s, b_s, v_s = q_r[:m], b_r[:m], _diag(P_r[:m])
+        else:
+            q_s, b_s, v_s = q2[:m], b2[:m], _diag(P2[:m])
+        if method == "average":
+            # the geodesic midpoint; (P_a + P_b) / 2 bounds the midpoint's variance whatever
+            # the two errors' correlation, since ((s_a + s_b) / 2)^2 <= (s_a^2 + s_b^2) / 2
+            d = quatlib.Log(quatlib.product(quatlib.conjugate(q_r[:m]), q_s))
+            mid = quatlib.normalize(quatlib.product(q_r[:m], quatlib.Exp(0.5 * d)))
+            _with_heading_of(mid, q_r[:m], q_s)  # the RTS heading, as for "combined"
+            v_s[:, 0:3] = 0.5 * (v_s[:, 0:3] + np.einsum("nii->ni", P_r[:m, 0:3, 0:3]))
+        elif method == "combined":
+            _with_heading_of(q_s.copy(), q_r[:m], q_s)
+        if method in ("average", "combined"):
+            # the bias (and its sigma) from RTS: better than the fused one on simulated truth
+            b_s = b_r[:m]
+            v_s[:, 3:6] = np.einsum("nii->ni", P_r[:m, 3:6, 3:6])
+        # carried over imu_delay by the rate of the interval the delay reaches into: for a
+        # lag, the next sample's gyro (see esekf.imu_delay.carried's offline form)
+        d_s = config.imu_delay
+        g = gyr[np.minimum(np.arange(a, e) + 1, n - 1)] if d_s > 0.0 else gyr[a:e]
+        q_out[a:e] = carried(q_s, b_s, g, d_s)
+        b_out[a:e] = b_s
+        var[a:e] = v_s
+        report(2 * n - a, 2 * n)
     return from_kernel(
-        log.t_ns,
-        q_s,
-        b_s,
+        t,
+        q_out,
+        b_out,
         var,
         flags,
         recs,
         config,
-        P_s[-1].copy(),
+        final_P,
         elapsed_s=time.perf_counter() - start,
         meta={"smoothed": method},
     )

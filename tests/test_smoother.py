@@ -196,3 +196,28 @@ def test_with_heading_of_keeps_one_inclination_and_the_other_heading(a, b):
     )
     r = quatlib.product(qb, quatlib.conjugate(out[0]))
     assert abs(r[3]) < 1e-9 * max(1.0, abs(r[0])) or abs(r[0]) < 1e-12
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("config", [FilterConfig(), FilterConfig(use_mag=False, error="global")])
+def test_segmented_backward_sweep_equals_the_whole_log_one(sim, config, method):
+    """The smoother holds the matrices of one segment at a time and recomputes the forward
+    pass per segment from checkpoints: any segment length gives the whole-log result (a
+    length that does not divide the log, and one sample, the worst case for the carries
+    between segments)."""
+    whole = smooth(sim.log, config, method=method, segment=len(sim.log))
+    for segment in (997, 1) if method == "average" else (997,):
+        part = smooth(sim.log, config, method=method, segment=segment)
+        for name in ("q_wb", "bias", "sigma", "final_P"):
+            np.testing.assert_allclose(getattr(part, name), getattr(whole, name), rtol=0, atol=1e-12)
+        assert np.array_equal(part.flags, whole.flags)
+        assert np.array_equal(part.acc_nis, whole.acc_nis)
+
+
+def test_smoother_reports_progress_over_both_sweeps(sim):
+    calls = []
+    smooth(sim.log, method="rts", segment=5000, progress=lambda d, t: calls.append((d, t)))
+    total = 2 * len(sim.log)
+    assert all(t == total for _, t in calls)
+    done = [d for d, _ in calls]
+    assert done == sorted(done) and done[-1] == total and len(done) == 2 * -(-len(sim.log) // 5000)
