@@ -179,8 +179,7 @@ def run(args: argparse.Namespace) -> int:
         from esekf.smoother import smooth
 
         with Progress("smooth", enabled=not args.quiet) as bar:
-            results = smooth(log, config)
-            bar(len(log), len(log))
+            results = smooth(log, config, progress=bar)
     else:
         with Progress("filter", enabled=not args.quiet) as bar:
             results = run_filter(log, config, progress=bar)
