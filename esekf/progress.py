@@ -11,7 +11,16 @@ import sys
 import time
 from typing import TextIO
 
-__all__ = ["Progress"]
+__all__ = ["Progress", "is_terminal"]
+
+
+def is_terminal(stream: TextIO) -> bool:
+    """Whether stream is a terminal: only there do the bars and notices draw."""
+    isatty = getattr(stream, "isatty", None)
+    try:
+        return bool(isatty is not None and isatty())
+    except ValueError:  # a closed stream
+        return False
 
 
 class Progress:
@@ -26,8 +35,7 @@ class Progress:
     def __init__(self, label: str, *, enabled: bool = True, stream: TextIO | None = None) -> None:
         self.label = label
         self.stream = stream if stream is not None else sys.stderr
-        isatty = getattr(self.stream, "isatty", None)
-        self.enabled = bool(enabled and isatty is not None and isatty())
+        self.enabled = enabled and is_terminal(self.stream)
         self._start = time.perf_counter()
         self._last = 0.0
         self._drawn = False

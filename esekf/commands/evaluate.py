@@ -40,6 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from esekf.compiled import load
     from esekf.errors import LogError
     from esekf.progress import Progress
     from esekf.run import run_filter
@@ -48,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     config = effective_config(args)
     rows = []
     state_runs = []
+    load(enabled=not args.quiet)
     with Progress("evaluate", enabled=not args.quiet) as bar:
         for k, path in enumerate(args.logs):
             log = read_one(path, args)

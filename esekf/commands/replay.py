@@ -170,11 +170,13 @@ def run(args: argparse.Namespace) -> int:
         else:
             ro.check_listening(target or ro.DEFAULT_URL)
 
+    from esekf.compiled import load
     from esekf.progress import Progress
     from esekf.run import run_filter
     from esekf.summary import evaluate_run, format_summary, summarize
 
     log = read_one(log_path, args)
+    load(smoother=args.smooth, enabled=not args.quiet)
     if args.smooth:
         from esekf.smoother import smooth
 

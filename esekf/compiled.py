@@ -1,0 +1,90 @@
+"""Loading the compiled filter before a run, with a notice when that means compiling it.
+
+numba compiles the filter on the first run after an install (or a change of numba) and
+caches it; compiling takes tens of seconds in which nothing else would be said. Whether
+the cache holds a function is read from numba's cache index (the same check numba makes
+before compiling: this numba version and the source file's stamp); where that cannot be
+told, the notice follows if loading takes longer than a second.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from typing import TextIO
+
+import numpy as np
+
+from esekf.progress import is_terminal
+
+__all__ = ["NOTICE", "is_cached", "load"]
+
+NOTICE = "esekf: compiling the filter (first run only, about 30 s)..."
+AFTER_S = 1.0  # the notice's delay where the cache cannot be read
+
+
+def is_cached(dispatcher: object) -> bool | None:
+    """Whether numba's cache holds a compiled version of dispatcher that numba will load
+    (None: cannot tell, e.g. caching off or numba's internals changed)."""
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())  # type: ignore[attr-defined]
+    except Exception:
+        return None
+
+
+def _calls(smoother: bool) -> list[tuple[object, tuple]]:
+    """The compiled functions a run calls, each with arguments of the run's types and no
+    samples (a call over nothing only loads or compiles)."""
+    from esekf.config import FilterConfig
+    from esekf.kernel import layout
+    from esekf.kernel.loop import new_state, run_log, run_log_recording
+
+    p = FilterConfig().to_params()
+    x, P, aux, rec = new_state(p)
+
+    def z(*shape: int, dtype: type = np.float64) -> np.ndarray:
+        return np.zeros((0, *shape), dtype=dtype)
+
+    inputs = (z(), z(3), z(3), z(3), z(dtype=np.bool_), p, x, P, aux, rec)
+    recs, flags = z(layout.N_REC), z(dtype=np.uint32)
+    calls: list[tuple[object, tuple]] = [
+        (run_log, (*inputs, z(4), z(3), z(6), recs, flags, z(6, 6))),
+    ]
+    if smoother:
+        from esekf.smoother import _backward, _fuse, _with_heading_of
+
+        calls += [
+            (run_log_recording, (*inputs, z(4), z(3), recs, flags, z(6, 6), z(7), z(6, 6), z(6, 6))),
+            (_backward, (z(4), z(3), z(6, 6), z(7), z(6, 6), z(6, 6), False, z(4), z(3), z(6, 6))),
+            (_fuse, (z(4), z(3), z(6, 6), z(4), z(3), z(6, 6), False, z(4), z(3), z(6, 6))),
+            (_with_heading_of, (z(4), z(4), z(4))),
+        ]
+    return calls
+
+
+def load(*, smoother: bool = False, enabled: bool = True, stream: TextIO | None = None) -> None:
+    """Load (or compile) what a filter run needs, saying so on stream (default stderr; a
+    terminal only, as the progress bars) when it compiles. smoother: also what
+    esekf.smoother.smooth needs. enabled: False for --quiet."""
+    stream = stream if stream is not None else sys.stderr
+    calls = _calls(smoother)
+    show = enabled and is_terminal(stream)
+
+    def notice() -> None:
+        stream.write(NOTICE + "\n")
+        stream.flush()
+
+    cached = [is_cached(f) for f, _ in calls]
+    timer = None
+    if show and False in cached:
+        notice()
+    elif show and None in cached:
+        timer = threading.Timer(AFTER_S, notice)
+        timer.daemon = True
+        timer.start()
+    try:
+        for f, args in calls:
+            f(*args)  # type: ignore[operator]
+    finally:
+        if timer is not None:
+            timer.cancel()
