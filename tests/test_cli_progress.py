@@ -44,3 +44,110 @@ def test_redraws_at_most_ten_times_a_second():
         bar(k, 10_000)
     assert term.getvalue().count("\r") < 50  # not once per call; the last call always draws
     assert "100.0%" in term.getvalue()
+
+
+# -- the compile notice ----------------------------------------------------------------------
+def _import_kernel(path, name="h7_notice_kernel"):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+KERNEL_SRC = """
+from numba import njit
+
+
+@njit(cache=True)
+def twice(x):
+    return 2.0 * x
+"""
+
+
+def test_compile_notice_on_a_cold_cache_only(tmp_path, monkeypatch):
+    """A real numba cache, cold then warm: the notice comes only when compiling."""
+    import esekf.compiled as compiled
+
+    path = tmp_path / "h7_notice_kernel.py"
+    path.write_text(KERNEL_SRC)
+    cold = _import_kernel(path).twice
+    assert compiled.is_cached(cold) is False
+    monkeypatch.setattr(compiled, "_calls", lambda smoother: [(cold, (1.0,))])
+    term = FakeTerminal()
+    compiled.load(stream=term)
+    assert term.getvalue() == compiled.NOTICE + "\n"
+    warm = _import_kernel(path).twice  # a new process would see the same cache
+    assert compiled.is_cached(warm) is True
+    monkeypatch.setattr(compiled, "_calls", lambda smoother: [(warm, (1.0,))])
+    term = FakeTerminal()
+    compiled.load(stream=term)
+    assert term.getvalue() == ""
+    # not on a pipe, nor with --quiet
+    monkeypatch.setattr(compiled, "_calls", lambda smoother: [(_import_kernel(path, "other").twice, (1.0,))])
+    pipe = io.StringIO()
+    compiled.load(stream=pipe)
+    term = FakeTerminal()
+    compiled.load(stream=term, enabled=False)
+    assert pipe.getvalue() == "" and term.getvalue() == ""
+
+
+def test_compile_notice_after_a_second_when_the_cache_cannot_be_read(monkeypatch):
+    import time
+
+    import esekf.compiled as compiled
+
+    monkeypatch.setattr(compiled, "is_cached", lambda f: None)
+    monkeypatch.setattr(compiled, "AFTER_S", 0.2)
+    for seconds, expected in ((1.0, compiled.NOTICE + "\n"), (0.0, "")):
+        monkeypatch.setattr(compiled, "_calls", lambda smoother, s=seconds: [(time.sleep, (s,))])
+        term = FakeTerminal()
+        compiled.load(stream=term)
+        time.sleep(0.3)  # a timer left running would write now
+        assert term.getvalue() == expected
+
+
+def test_load_leaves_every_kernel_of_a_run_cached():
+    """load()'s zero-sample calls reach the functions the runs use: afterwards numba's
+    cache holds each (so the notice's check is about the functions that matter)."""
+    import esekf.compiled as compiled
+
+    compiled.load(smoother=True, enabled=False)
+    calls = compiled._calls(True)
+    assert len(calls) == 5
+    assert all(compiled.is_cached(f) for f, _ in calls)
+
+
+def test_replay_on_a_terminal_shows_its_bars(tmp_path):
+    """The real command on a pseudo-terminal: bars drawn (and cleared) on stderr, the
+    summary on stdout; the compiled filter is cached by now, so no compile notice."""
+    import os
+    import pty
+    import subprocess
+
+    from cli_logs import CLI, cli_env
+
+    from esekf.compiled import NOTICE
+
+    master, slave = pty.openpty()
+    proc = subprocess.run(
+        [*CLI, "replay", "--rerun", "none", "--smooth"],
+        stderr=slave, stdout=subprocess.PIPE, env=cli_env(), cwd=tmp_path, timeout=600,
+    )
+    os.close(slave)
+    err = b""
+    while True:
+        try:
+            chunk = os.read(master, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        err += chunk
+    os.close(master)
+    text = err.decode()
+    assert proc.returncode == 0, text
+    assert "smooth" in text and "100.0%" in text
+    assert NOTICE not in text
+    assert b"samples" in proc.stdout
