@@ -33,8 +33,10 @@ per row (several series in one entity where one view shows them all: errors, bia
 band, raw axes), which keeps the per-row overhead (a 16-byte row id and the stamp) down.
 Nothing is downsampled unless asked (``decimate``): the bundled sample (40k samples) makes
 an .rrd of about 20 MB. ``decimate=k`` keeps every k-th sample of the dense series (raw
-sensors, attitude, errors, bias) and all samples of the sparse ones (NIS, innovations,
-flags, gates); ``esekf replay`` picks k itself above 100k samples (see its --decimate).
+sensors, attitude, errors, bias); the events are thinned without losing any: the NIS and
+innovations keep, of each k samples, the one with the largest NIS, and a flag counts as set
+on each k samples where any of them has it; ``esekf replay`` picks k itself above 100k
+samples (see its --decimate).
 
 Every series is a line (``SeriesLines``), none are points: the web viewer draws tens of
 thousands of points per series very slowly, lines fast.
@@ -250,7 +252,7 @@ def build_series(log: ImuLog, results: Results, *, decimate: int = 1) -> list[Se
     add("/bias", dense, np.hstack([b, b + s3, b - s3]))
 
     acc_tried = results.flag("acc_used") | results.flag("acc_gated") | results.flag("acc_forced")
-    ia = np.flatnonzero(acc_tried)
+    ia = _max_pooled(np.flatnonzero(acc_tried), results.acc_nis, decimate)
     add("/acc/innov", ia, np.degrees(results.acc_innov[ia]))
     add("/acc/nis", ia, results.acc_nis[ia])
     ends = np.array([0, n - 1])
@@ -258,7 +260,7 @@ def build_series(log: ImuLog, results: Results, *, decimate: int = 1) -> list[Se
         add("/acc/gate", ends, np.full(2, results.config.acc_gate))
     if log.has_mag and results.config.use_mag:
         mag_tried = results.flag("mag_used") | results.flag("mag_gated") | results.flag("mag_forced")
-        im = np.flatnonzero(mag_tried)
+        im = _max_pooled(np.flatnonzero(mag_tried), results.mag_nis, decimate)
         vector = results.config.mag_mode == "vector"
         add("/mag/innov", im, np.degrees(results.mag_innov[im] if vector else results.mag_innov[im, :1]))
         add("/mag/nis", im, results.mag_nis[im])
@@ -269,9 +271,8 @@ def build_series(log: ImuLog, results: Results, *, decimate: int = 1) -> list[Se
         if not m.any():
             continue  # a flag never set gets no row (/provenance lists them)
         level = len(FLAG_ROWS) - [k for _, k, _ in FLAG_ROWS].index(name)
-        # A step line through the changes only: a row per switch, not per sample.
-        idx = np.union1d(np.flatnonzero(np.diff(m.astype(np.int8))) + 1, [0, n - 1])
-        add(f"/flags/{name}", idx, level + FLAG_HEIGHT * m[idx])
+        idx, on = _switches(m, decimate)
+        add(f"/flags/{name}", idx, level + FLAG_HEIGHT * on)
 
     add("/imu/gyr", dense, log.gyr_b[dense])
     add("/imu/acc", dense, log.acc_b[dense])
@@ -279,6 +280,37 @@ def build_series(log: ImuLog, results: Results, *, decimate: int = 1) -> list[Se
         mi = dense[log.mag_new[dense]]
         add("/imu/mag", mi, log.mag_b[mi])
     return out
+
+
+def _max_pooled(idx: np.ndarray, key: np.ndarray, block: int) -> np.ndarray:
+    """Of the sorted sample numbers idx, the one with the largest key[idx] in each block of
+    ``block`` consecutive samples (all of them for a block of 1): a thinned NIS line keeps
+    every peak, and the innovation of the sample that made it."""
+    if block <= 1 or idx.size == 0:
+        return idx
+    blocks = idx // block
+    k = key[idx]
+    order = np.lexsort((-np.nan_to_num(k, nan=-np.inf), blocks))  # by block, largest first
+    first = np.ones(order.size, bool)
+    first[1:] = blocks[order[1:]] != blocks[order[:-1]]
+    return np.sort(idx[order[first]])
+
+
+def _switches(mask: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
+    """A step line through the changes of mask only (a row per switch, and the first and
+    last sample): the sample numbers and the states there. With block > 1, a block of that
+    many samples counts as set if any of its samples is, so that no event is lost."""
+    n = mask.size
+    if block > 1:
+        starts = np.arange(0, n, block)
+        on = np.logical_or.reduceat(mask, starts)
+    else:
+        starts, on = np.arange(n), mask
+    j = np.union1d(np.flatnonzero(np.diff(on.astype(np.int8))) + 1, [0])
+    idx, state = starts[j], on[j]
+    if idx[-1] != n - 1:
+        idx, state = np.append(idx, n - 1), np.append(state, on[-1])
+    return idx, state
 
 
 def flag_masks(log: ImuLog, results: Results, truth_valid: np.ndarray | None = None) -> dict[str, np.ndarray]:

@@ -128,6 +128,53 @@ def test_decimation_thins_dense_series_only(tmp_path):
     for entity in ("/imu/gyr", "/bias", "/world/estimate/sensor", "/attitude/roll/estimate", "/error"):
         np.testing.assert_array_equal(thin[entity].t_ns, full[entity].t_ns[::7])
         np.testing.assert_array_equal(thin[entity].values, full[entity].values[::7])
-    for entity in ("/acc/nis", "/acc/innov", "/mag/nis", *(e for e in full if e.startswith("/flags/"))):
-        np.testing.assert_array_equal(thin[entity].t_ns, full[entity].t_ns)
-        np.testing.assert_array_equal(thin[entity].values, full[entity].values)
+    # the events: each block of 7 samples keeps its largest NIS (and that sample's innovation)
+    k = 7
+    for kind in ("acc", "mag"):
+        nis_full, nis_thin = full[f"/{kind}/nis"], thin[f"/{kind}/nis"]
+        i_full = np.searchsorted(res.t_ns, nis_full.t_ns)
+        i_thin = np.searchsorted(res.t_ns, nis_thin.t_ns)
+        blocks = np.unique(i_full // k)
+        np.testing.assert_array_equal(i_thin // k, blocks)  # one row per block with an update
+        for b, v in zip(blocks, nis_thin.values[:, 0], strict=True):
+            assert v == nis_full.values[i_full // k == b, 0].max()
+        f_innov = full[f"/{kind}/innov"]
+        innov_full = dict(zip(f_innov.t_ns, f_innov.values.tolist(), strict=True))
+        thin_innov = thin[f"/{kind}/innov"]
+        np.testing.assert_array_equal(thin_innov.t_ns, nis_thin.t_ns)
+        assert [innov_full[t] for t in thin_innov.t_ns] == thin_innov.values.tolist()
+    # a flag shows on every block of 7 samples where any of them has it
+    masks = ro.flag_masks(log, res)
+    n = len(res)
+    for name, m in masks.items():
+        if not m.any():
+            continue
+        s = thin[f"/flags/{name}"]
+        i = np.searchsorted(res.t_ns, s.t_ns)
+        on = (s.values[:, 0] % 1.0) > 0.5  # level + 0.7 while set
+        drawn = on[np.searchsorted(i, np.arange(n), side="right") - 1]  # a step line
+        expected = np.repeat(np.logical_or.reduceat(m, np.arange(0, n, k)), k)[:n]
+        np.testing.assert_array_equal(drawn, expected)
+        assert s.t_ns.size <= full[f"/flags/{name}"].t_ns.size
+
+
+def test_thinned_events_keep_every_event():
+    """Built to trigger the thinning: a one-sample gate in a long flag mask, a flag that
+    toggles on every sample, and a lone NIS spike."""
+    n, k = 100_000, 100
+    lone = np.zeros(n, bool)
+    lone[12_345] = True
+    idx, on = ro._switches(lone, k)
+    assert idx.tolist() == [0, 12_300, 12_400, n - 1] and on.tolist() == [False, True, False, False]
+    toggling = np.arange(n) % 2 == 1
+    idx, on = ro._switches(toggling, k)
+    assert idx.tolist() == [0, n - 1] and on.all()  # 2 rows, not 100k
+    nis = np.random.default_rng(1).uniform(0.0, 1.0, n)
+    nis[54_321] = 50.0
+    nis[777] = np.nan
+    kept = ro._max_pooled(np.arange(n), nis, k)
+    assert kept.size == n // k and 54_321 in kept
+    assert np.all(np.diff(kept // k) == 1)
+    for b in (0, 7, 543):
+        block = nis[b * k : (b + 1) * k]
+        assert nis[kept[b]] == np.nanmax(block)

@@ -93,8 +93,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="K",
         help="Rerun: keep every K-th sample of the dense series (raw sensors, attitude, errors, "
-        f"bias); flags and NIS keep every sample (default: all samples up to {AUTO_DECIMATE_ABOVE} "
-        "per series, every K-th beyond, K chosen to stay below that)",
+        "bias); of the NIS and innovations, the largest of each K; a flag set on any of K samples "
+        f"shows on all K (default: all samples up to {AUTO_DECIMATE_ABOVE} per series, K chosen "
+        "beyond to stay below that)",
     )
     g.add_argument(
         "--smooth",
