@@ -14,6 +14,7 @@ the estimate meaningless, which the ``contrast`` figure shows.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,12 +53,18 @@ def _integrate(gyr: np.ndarray, dt: np.ndarray) -> np.ndarray:
 
 
 def estimate_mag_delay(
-    log: ImuLog, *, window_s: float = 0.1, max_lag_s: float = 0.05, min_rate: float = 1.0
+    log: ImuLog,
+    *,
+    window_s: float = 0.1,
+    max_lag_s: float = 0.05,
+    min_rate: float = 1.0,
+    progress: Callable[[int, int], None] | None = None,
 ) -> MagDelay:
     """Estimate the magnetometer's lag behind the gyro from the log itself (see the module
     docstring). Only windows that start while the body turns faster than ``min_rate``
     (rad/s) count. Raises ValueError when the log has no magnetometer, too little
-    turning, or too few fresh magnetometer samples."""
+    turning, or too few fresh magnetometer samples. progress: called with (done, total)
+    over the lags tried."""
     if not log.has_mag:
         raise ValueError(f"{log.name}: no magnetometer in the log, so no delay to estimate")
     dt = np.zeros(len(log))
@@ -88,6 +95,8 @@ def estimate_mag_delay(
         a = quatlib.rotate(q[kk], m[kk + s])
         b = quatlib.rotate(q[kk + w], m[kk + w + s])
         resid[i] = float(np.mean(np.sum((a - b) ** 2, axis=1)))
+        if progress is not None:
+            progress(i + 1, lags.size)
     j = int(np.argmin(resid))
     j = min(max(j, 1), lags.size - 2)
     y0, y1, y2 = resid[j - 1], resid[j], resid[j + 1]

@@ -2,16 +2,18 @@
 
 It draws only when stderr is a terminal and it is not switched off (``--quiet``), and at
 most ten times a second, so that it never slows the work it reports on and never litters
-logs or pipes.
+logs or pipes. :class:`Activity` is the same for work that cannot count its steps (a
+reader or writer working through a file): what runs and for how long.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from typing import TextIO
 
-__all__ = ["Progress", "is_terminal"]
+__all__ = ["Activity", "Progress", "is_terminal"]
 
 
 def is_terminal(stream: TextIO) -> bool:
@@ -68,3 +70,47 @@ class Progress:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class Activity:
+    """``with Activity("reading log.mcap"): ...``: once the work has taken longer than
+    DELAY_S, a line saying what runs and for how long, redrawn from a background thread
+    twice a second and cleared at the end (a terminal only, as :class:`Progress`)."""
+
+    DELAY_S = 1.0
+    INTERVAL_S = 0.5
+
+    def __init__(self, label: str, *, enabled: bool = True, stream: TextIO | None = None) -> None:
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled and is_terminal(self.stream)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._drawn = False
+
+    def _run(self) -> None:
+        start = time.perf_counter()
+        if self._stop.wait(self.DELAY_S):
+            return
+        while True:
+            self.stream.write(f"\r{self.label} ... {time.perf_counter() - start:.0f} s   ")
+            self.stream.flush()
+            self._drawn = True
+            if self._stop.wait(self.INTERVAL_S):
+                return
+
+    def __enter__(self) -> Activity:
+        if self.enabled:
+            self._thread = threading.Thread(target=self._run, daemon=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+        if self._drawn:
+            self.stream.write("\r" + " " * (len(self.label) + 16) + "\r")
+            self.stream.flush()
+            self._drawn = False

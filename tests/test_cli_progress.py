@@ -151,3 +151,41 @@ def test_replay_on_a_terminal_shows_its_bars(tmp_path):
     assert "smooth" in text and "100.0%" in text
     assert NOTICE not in text
     assert b"samples" in proc.stdout
+
+
+# -- work that cannot count its steps: what runs, for how long -------------------------------
+def test_activity_says_what_runs_once_it_takes_long_and_clears_its_line():
+    import time
+
+    from esekf.progress import Activity
+
+    term = FakeTerminal()
+    with Activity("reading big.mcap", stream=term):
+        time.sleep(0.05)
+    assert term.getvalue() == ""  # quick work says nothing
+    Activity.DELAY_S, saved = 0.1, Activity.DELAY_S
+    try:
+        term = FakeTerminal()
+        with Activity("reading big.mcap", stream=term):
+            time.sleep(0.8)
+        text = term.getvalue()
+        assert "reading big.mcap ... " in text and text.count("\r") >= 3  # redrawn, then cleared
+        assert text.endswith("\r") and text.rsplit("\r", 2)[-2].strip() == ""
+        pipe, quiet = io.StringIO(), FakeTerminal()
+        for stream, enabled in ((pipe, True), (quiet, False)):
+            with Activity("reading big.mcap", stream=stream, enabled=enabled):
+                time.sleep(0.3)
+        assert pipe.getvalue() == "" and quiet.getvalue() == ""
+    finally:
+        Activity.DELAY_S = saved
+
+
+def test_mag_delay_estimate_reports_each_lag():
+    from esekf.mag_delay import estimate_mag_delay
+    from esekf.simulate import SimConfig, simulate
+
+    log = simulate(SimConfig(duration_s=40.0, rate_hz=100.0, seed=3)).log
+    calls = []
+    estimate_mag_delay(log, progress=lambda d, t: calls.append((d, t)))
+    lags = calls[-1][1]
+    assert calls == [(k, lags) for k in range(1, lags + 1)] and lags >= 5

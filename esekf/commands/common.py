@@ -115,9 +115,11 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
 
 def read_one(path: str | Path, args: argparse.Namespace) -> ImuLog:
     """Read a log with the command's options; repairs made on request go to stderr."""
+    from esekf.progress import Activity
     from esekf.readers import read_log
 
-    log = read_log(path, read_options(args))
+    with Activity(f"reading {Path(path).name}", enabled=not getattr(args, "quiet", False)):
+        log = read_log(path, read_options(args))
     for r in log.repairs:
         warn(f"{path}: repaired: {r}")
     return log

@@ -30,13 +30,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from esekf.progress import Activity
     from esekf.writers.convert import convert
 
     out = Path(args.output)
     if out.suffix.lower() != ".mcap":
         raise BadInput(f"{out}: the output file name must end in .mcap")
     try:
-        log = convert(args.input, out, read_options(args), compression=args.compression)
+        with Activity(f"converting {Path(args.input).name}", enabled=not args.quiet):
+            log = convert(args.input, out, read_options(args), compression=args.compression)
     except ValueError as e:
         from esekf.errors import LogError
 

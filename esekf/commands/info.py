@@ -32,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     from esekf.errors import LogError
     from esekf.log import LogPolicy
+    from esekf.progress import Activity
     from esekf.readers import detect_format, read_log
 
     path = Path(args.log)
@@ -39,14 +40,16 @@ def run(args: argparse.Namespace) -> int:
     strict = read_options(args)
     strict_error: LogError | None = None
     try:
-        log = read_log(path, strict)
+        with Activity(f"reading {path.name}"):
+            log = read_log(path, strict)
     except LogError as e:
         strict_error = e
         lenient = replace(
             strict, repair=True, policy=LogPolicy(allow_gaps=True, allow_irregular=True, check_units=False)
         )
         try:
-            log = read_log(path, lenient)
+            with Activity(f"reading {path.name} leniently"):
+                log = read_log(path, lenient)
         except LogError:
             raise e from None
     info = describe(path, fmt, log)
@@ -102,9 +105,11 @@ def describe(path: Path, fmt: str, log) -> dict:
         units["mag_median_norm_uT"] = float(np.median(np.linalg.norm(m, axis=1))) if m.size else None
         d["mag"] = {"samples": int(np.count_nonzero(log.mag_new))}
         from esekf.mag_delay import estimate_mag_delay
+        from esekf.progress import Progress
 
         try:
-            md = estimate_mag_delay(log)
+            with Progress("mag delay") as bar:
+                md = estimate_mag_delay(log, progress=bar)
             d["mag"]["delay"] = {
                 "ms": md.seconds * 1e3,
                 "samples": md.samples,

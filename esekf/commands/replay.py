@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
             ro.check_listening(target or ro.DEFAULT_URL)
 
     from esekf.compiled import load
-    from esekf.progress import Progress
+    from esekf.progress import Activity, Progress
     from esekf.run import run_filter
     from esekf.summary import evaluate_run, format_summary, summarize
 
@@ -192,7 +192,8 @@ def run(args: argparse.Namespace) -> int:
 
     written: list[str] = []
     for o in outs:
-        _write_estimates(o, log, results, toml, foxglove=args.foxglove)
+        with Activity(f"writing {o.name}", enabled=not args.quiet):
+            _write_estimates(o, log, results, toml, foxglove=args.foxglove)
         written.append(f"{o}" + (f" (+ {o}.config.toml)" if o.suffix.lower() == ".csv" else ""))
 
     if mode != "none":
