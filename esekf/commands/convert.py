@@ -32,6 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from esekf.progress import Activity
     from esekf.writers.convert import convert
 
     out = Path(args.output)
@@ -39,7 +40,8 @@ def run(args: argparse.Namespace) -> int:
         args._subparser.error(f"OUT {out}: the output file name must end in .mcap")
     refuse_overwriting([("OUT", out)], [args.input])
     try:
-        log = convert(args.input, out, read_options(args), compression=args.compression)
+        with Activity(f"converting {Path(args.input).name}", enabled=not args.quiet):
+            log = convert(args.input, out, read_options(args), compression=args.compression)
     except ValueError as e:
         from esekf.errors import LogError
 
