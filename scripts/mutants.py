@@ -462,6 +462,19 @@ MUTANTS: tuple[Mutant, ...] = (
 )
 
 
+# process groups of the pytest runs in flight, ended with this script (see _stop)
+RUNNING: set[int] = set()
+
+
+def _stop(signum, _frame) -> None:
+    for pgid in list(RUNNING):
+        try:
+            os.killpg(pgid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    os._exit(128 + signum)
+
+
 @dataclass(frozen=True)
 class Outcome:
     name: str
@@ -519,12 +532,15 @@ def run_one(m: Mutant, timeout_s: float) -> Outcome:
             text=True,
             start_new_session=True,
         )
+        RUNNING.add(proc.pid)
         try:
             out, _ = proc.communicate(timeout=timeout_s)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.communicate()
             return Outcome(m.name, "timeout", f"over {timeout_s:.0f} s", time.perf_counter() - start)
+        finally:
+            RUNNING.discard(proc.pid)
         took = time.perf_counter() - start
         if proc.returncode == 0:
             note = "equivalent" if m.equivalent else ("no test yet: " + ", ".join(missing) if missing else "")
@@ -573,6 +589,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{m.name}{mark}\n    {m.path}: {m.why}\n    tests: {' '.join(m.tests)}")
         return 0
 
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
     outcomes: dict[str, Outcome] = {}
     width = max(len(m.name) for m in chosen)
 
