@@ -17,9 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 import quatlib
+from esekf.kernel.jit import compiled
 from esekf.kernel.rot import qexp, qmul_h, qnormalize
 from esekf.log import ImuLog
 
@@ -39,7 +39,7 @@ class MagDelay:
     contrast: float
 
 
-@njit(cache=True)
+@compiled()
 def _integrate(gyr: np.ndarray, dt: np.ndarray) -> np.ndarray:
     """q[k] = q[k-1] (x) Exp(gyr[k] dt[k]) (Hamilton, the filter's predict), from identity."""
     n = gyr.shape[0]

@@ -59,19 +59,19 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from numba import njit
 
 import quatlib
 from esekf.config import FilterConfig
 from esekf.imu_delay import carried
 from esekf.kernel import layout
+from esekf.kernel.jit import compiled
 from esekf.log import ImuLog
 from esekf.results import Results, from_kernel
 
 __all__ = ["smooth"]
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _qmul(a, b):
     return np.array(
         [
@@ -83,7 +83,7 @@ def _qmul(a, b):
     )
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _exp(v):
     a = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     if a < 1e-8:
@@ -95,7 +95,7 @@ def _exp(v):
     return np.array([c, s * v[0], s * v[1], s * v[2]])
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _log(q):
     if q[0] < 0.0:
         q = -q
@@ -107,7 +107,7 @@ def _log(q):
     return np.array([f * q[1], f * q[2], f * q[3]])
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _spd_solve(S, B, L, X):
     """X = S^-1 B for a symmetric positive definite S (Cholesky, in place into L and X;
     no allocation: LAPACK's per-call overhead dominated the 6x6 solves)."""
@@ -136,7 +136,7 @@ def _spd_solve(S, B, L, X):
             X[i, c] = s / L[i, i]
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _matmul(A, B, out):
     for i in range(A.shape[0]):
         for j in range(B.shape[1]):
@@ -146,7 +146,7 @@ def _matmul(A, B, out):
             out[i, j] = s
 
 
-@njit(cache=True)
+@compiled()
 def _backward(q_post, b_post, P_post, x_prior, P_prior, F, global_error, q_s, b_s, P_s):
     """RTS backward pass (see the module docstring); quaternions Hamilton q_wb."""
     n = q_post.shape[0]
@@ -195,7 +195,7 @@ def _backward(q_post, b_post, P_post, x_prior, P_prior, F, global_error, q_s, b_
                 P_s[k, i, j] = P_post[k, i, j] + 0.5 * (M[i, j] + M[j, i])
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _rotmat(q):
     """R_wb of a Hamilton q_wb."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -208,7 +208,7 @@ def _rotmat(q):
     )
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _block_gain(Af, Ab, d, lo, hi, L, Kt, dx, K):
     """The fusion gain of the components lo:hi alone, K = Af (Af + Ab)^-1 on that block,
     into K[lo:hi, lo:hi], and dx[lo:hi] = K d."""
@@ -228,7 +228,7 @@ def _block_gain(Af, Ab, d, lo, hi, L, Kt, dx, K):
         dx[lo + i] = s
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _joseph(Af, Ab, K, T, P):
     """P = (I - K) Af (I - K)^T + K Ab K^T: the covariance of the fused estimate for any
     gain K, the two estimates independent (3x3; T is work space)."""
@@ -245,7 +245,7 @@ def _joseph(Af, Ab, K, T, P):
             P[j, i] = s
 
 
-@njit(cache=True)
+@compiled()
 def _fuse(q_f, b_f, P_f, q_b, b_b, P_b, global_error, q_s, b_s, P_s):
     """Two-filter fusion per sample (see the module docstring); the backward arrays are in
     forward time order with the bias already in the forward sign.
@@ -321,7 +321,7 @@ def _fuse(q_f, b_f, P_f, q_b, b_b, P_b, global_error, q_s, b_s, P_s):
                 P_s[k, 3 + i, 3 + j] = Pw[i, j]
 
 
-@njit(cache=True)
+@compiled()
 def _with_heading_of(q_tilt, q_heading, out):
     """q_tilt turned about the world vertical by the twist of q_heading (x) q_tilt^-1:
     the inclination of q_tilt, the heading of q_heading (Hamilton q_wb)."""

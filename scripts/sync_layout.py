@@ -2,9 +2,9 @@
 """Rewrite the parameter indices in esekf/kernel/layout.py from esekf.config.FilterConfig.
 
 The kernel reads parameters by literal index (numba freezes module constants into its
-cached code). After adding, removing or reordering a FilterConfig field, run this script,
-then delete the numba caches (find esekf -name '*.nb[ic]' -delete). tests/test_layout.py
-fails until the two agree.
+compiled code). After adding, removing or reordering a FilterConfig field, run this script;
+tests/test_layout.py fails until the two agree. The numba cache needs no clearing: it is
+stamped with every compiled source, layout.py included (esekf.kernel.cache).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def main() -> int:
         raise SystemExit(f"{path}: parameter block not found")
     if new != text:
         path.write_text(new)
-        print(f"rewrote {path}; now delete the numba caches")
+        print(f"rewrote {path}")
     else:
         print("layout already matches FilterConfig")
     return 0

@@ -1,6 +1,8 @@
-"""The one decorator every kernel function uses.
+"""The decorators every compiled function of the package uses.
 
-- cache=True: compiled once per machine, loaded from __pycache__ afterwards.
+- cache: compiled once per machine, loaded from the cache afterwards, stamped with a hash
+  of every compiled source (esekf.kernel.cache), so an edit to any of them recompiles all;
+  off if that stamp cannot be installed (a cache that may be stale is worse than none).
 - _nrt=False: no reference counting. Kernel functions never allocate; they take arrays
   the Python side allocated. Without this, every array passed between the small step
   functions costs atomic increments and decrements, which made the filter several times
@@ -17,10 +19,21 @@
   bit-identical.
 
 ``entry`` is the same without forceinline and with nogil=True, for the loops Python calls
-(batches run them on threads).
+(batches run them on threads). ``compiled(**options)`` is plain ``njit`` with the cache,
+for the compiled code outside the kernel (smoother, mag_delay).
 """
 
 from numba import njit
 
-kernel = njit(cache=True, _nrt=False, error_model="numpy", forceinline=True, fastmath={"contract"})
-entry = njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"}, nogil=True)
+from esekf.kernel.cache import install
+
+CACHE = install()
+
+
+def compiled(**options):
+    """``numba.njit(**options)`` with the package's cache."""
+    return njit(cache=CACHE, **options)
+
+
+kernel = compiled(_nrt=False, error_model="numpy", forceinline=True, fastmath={"contract"})
+entry = compiled(_nrt=False, error_model="numpy", fastmath={"contract"}, nogil=True)

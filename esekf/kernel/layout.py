@@ -1,9 +1,9 @@
 """Index layout shared by the compiled kernel and the Python side.
 
-Literal integers on purpose: numba freezes module globals into the cached machine code,
-and its cache only watches the file of each compiled function. After changing anything
-here, delete the ``__pycache__`` folders of ``esekf/kernel`` (tests check that this
-layout matches :data:`esekf.config.PARAM_NAMES`).
+Literal integers on purpose: numba freezes module globals into the compiled code. Its
+cache is stamped with this file too (esekf.kernel.cache), so a change here recompiles
+everything that uses it; tests check that this layout matches
+:data:`esekf.config.PARAM_NAMES`.
 """
 
 # -- parameter vector (order of esekf.config.FilterConfig fields) -----------------------------
