@@ -173,6 +173,8 @@ MUTANTS: tuple[Mutant, ...] = (
         "",
         (FC, FM),
         "the bias random walk's dt^3/3 term missing from Q's attitude block (a missing noise term).",
+        equivalent="next to the gyro noise's ng^2 dt the term is nb^2 dt^3 / 3, below 1e-3 of it "
+        "even at max_dt (0.5 s) with the default densities and 1e-7 at 200 Hz: no run can tell",
     ),
     Mutant(
         "kernel-q-missing-cross-block",
@@ -181,6 +183,8 @@ MUTANTS: tuple[Mutant, ...] = (
         "D",
         (FC, FM),
         "Q's attitude-bias cross block dropped (a missing noise term).",
+        equivalent="the block, -nb^2 dt^2 / 2 per step, is nb^2 dt / (2 Pbb) of the cross-covariance "
+        "B Pbb builds in the same step: below 1e-3 while the bias is known no better than 1e-4 rad/s",
     ),
     Mutant(
         "kernel-predict-drops-bias-coupling",
