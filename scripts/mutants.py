@@ -163,7 +163,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "esekf/kernel/step.py",
         "w0, w1, w2 = g0 - x[X_B], g1 - x[X_B + 1], g2 - x[X_B + 2]",
         "w0, w1, w2 = g0, g1, g2",
-        (f"{FB}::test_default_filter_tracks_the_simulated_truth", FC),
+        (f"{FB}::test_filter_tracks_the_simulated_truth_within_its_own_uncertainty", FC),
         "the estimated gyro bias is never removed from the rate that is integrated.",
     ),
     Mutant(
@@ -216,7 +216,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "esekf/kernel/cov.py",
         "G = (1.0, -hz, hy, hz, 1.0, -hx, -hy, hx, 1.0)",
         "G = (1.0, hz, -hy, -hz, 1.0, hx, hy, -hx, 1.0)",
-        (f"{FM}::test_reset_jacobian_matches_finite_differences",),
+        ("tests/test_reset.py",),
         "the reset Jacobian transposed (the sign of its skew part flipped).",
     ),
     Mutant(
