@@ -98,8 +98,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="K",
         help="Rerun: keep every K-th sample of the dense series (raw sensors, attitude, errors, "
-        f"bias); flags and NIS keep every sample (default: all samples up to {AUTO_DECIMATE_ABOVE} "
-        "per series, every K-th beyond, K chosen to stay below that)",
+        "bias); of the NIS and innovations, the largest of each K; a flag set on any of K samples "
+        f"shows on all K (default: all samples up to {AUTO_DECIMATE_ABOVE} per series, K chosen "
+        "beyond to stay below that)",
     )
     g.add_argument(
         "--smooth",
@@ -177,17 +178,18 @@ def run(args: argparse.Namespace) -> int:
         else:
             ro.check_listening(target or ro.DEFAULT_URL)
 
-    from esekf.progress import Progress
+    from esekf.compiled import load
+    from esekf.progress import Activity, Progress
     from esekf.run import run_filter
     from esekf.summary import evaluate_run, format_summary, summarize
 
     log = read_one(log_path, args)
+    load(smoother=args.smooth, enabled=not args.quiet)
     if args.smooth:
         from esekf.smoother import smooth
 
         with Progress("smooth", enabled=not args.quiet) as bar:
-            results = smooth(log, config)
-            bar(len(log), len(log))
+            results = smooth(log, config, progress=bar)
     else:
         with Progress("filter", enabled=not args.quiet) as bar:
             results = run_filter(log, config, progress=bar)
@@ -197,7 +199,8 @@ def run(args: argparse.Namespace) -> int:
 
     written: list[str] = []
     for o in outs:
-        _write_estimates(o, log, results, toml, foxglove=args.foxglove)
+        with Activity(f"writing {o.name}", enabled=not args.quiet):
+            _write_estimates(o, log, results, toml, foxglove=args.foxglove)
         written.append(f"{o}" + (f" (+ {o}.config.toml)" if o.suffix.lower() == ".csv" else ""))
 
     if mode != "none":
