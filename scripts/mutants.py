@@ -191,7 +191,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "esekf/kernel/cov.py",
         "C = m3.axpy(1.0, m3.mul(B, Pbt), m3.mul(A, Ptt))",
         "C = m3.mul(A, Ptt)",
-        (FC, FM),
+        ("tests/test_kernel_cov.py", FC, FM),
         "F P F^T without the B Pbt term: the bias uncertainty never reaches the attitude.",
     ),
     # -- kernel: updates, Joseph form, reset ----------------------------------------------
@@ -399,6 +399,7 @@ MUTANTS: tuple[Mutant, ...] = (
         'idx = np.searchsorted(t_mag, t_imu, side="right") - 1',
         'idx = np.searchsorted(t_mag, t_imu, side="left") - 1',
         (
+            "tests/test_align.py",
             "tests/test_mcap_read.py::test_reads_imu_mag_truth_and_aligns_the_magnetometer",
             "tests/test_csv_io.py",
         ),
