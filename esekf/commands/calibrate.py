@@ -15,7 +15,7 @@ from esekf.commands.common import (
 )
 from esekf.writers.atomic import atomic_output
 
-HELP = "read a sensor's calibration and noise off its logs (no ground truth) into a profile for --config"
+HELP = "a sensor profile for --config, read off its logs (no ground truth needed)"
 DESCRIPTION = """\
 Read off one or more logs of the same sensor what needs no ground truth, and write it as a
 sensor profile that `esekf replay --config PROFILE.toml` (and every other command) takes:
