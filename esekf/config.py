@@ -197,6 +197,16 @@ def _did_you_mean(word: str, choices) -> str:
     return f" (did you mean {close[0]}?)" if close else ""
 
 
+def read_toml(path: Path) -> dict[str, Any]:
+    """A configuration file's tables; a missing or malformed file is a ValueError naming it."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such configuration file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML ({e})") from None
+
+
 def load_config(path: str | Path) -> FilterConfig:
     """Read a TOML file of FilterConfig fields: a [filter] table, or the keys at the top level.
 
@@ -206,12 +216,7 @@ def load_config(path: str | Path) -> FilterConfig:
     parameter written above the table heading).
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such configuration file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML ({e})") from None
+    data = read_toml(path)
     tables = [k for k, v in data.items() if isinstance(v, dict) and k not in PROFILE_TABLES]
     if tables:
         k = tables[0]

@@ -15,7 +15,6 @@ matter to it.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -96,14 +95,10 @@ class SensorCalibration:
 
 def load_sensor(path: str | Path) -> SensorCalibration | None:
     """The ``[sensor]`` table of a profile, or None when it has none."""
+    from esekf.config import read_toml
+
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such configuration file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML ({e})") from None
-    table = data.get("sensor")
+    table = read_toml(path).get("sensor")
     if table is None:
         return None
     if not isinstance(table, dict):
