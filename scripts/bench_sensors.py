@@ -40,7 +40,7 @@ from esekf.sim_sensors import SENSORS, simulate_sensor
 from esekf.validate import guess_mag_unit
 
 
-def units_verdict(log: ImuLog) -> str:
+def assumed_unit(log: ImuLog) -> str:
     """The magnetometer unit read_log would assume for the log (and convert from)."""
     unit, med = guess_mag_unit(log.mag_b, log.mag_new)
     return f"{unit} (median {med:.3g})"
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         units = "ok"
         for seed in range(args.seeds):
             log = simulate_sensor(name, args.duration, seed).log
-            units = units_verdict(log)
+            units = assumed_unit(log)
             per.append(one_log(log, config))
         rows[name] = {"units": units, "logs": per}
         if args.calibrate:

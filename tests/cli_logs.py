@@ -200,3 +200,25 @@ def rrd_times(ent: dict) -> np.ndarray:
 def rrd_scalars(ent: dict) -> np.ndarray:
     """(rows, k) array of an entity's Scalars."""
     return np.asarray(ent["temporal"]["Scalars:scalars"], dtype=np.float64)
+
+
+def write_log_csv(path: Path, log, *, mag: bool = True, truth: bool = True) -> Path:
+    """An esekf.log.ImuLog (a simulation's, say) in the plain CSV layout of docs/csv-format.md,
+    ground truth at the samples' stamps and the movement column from the score mask."""
+    names = ["t_ns", "gx", "gy", "gz", "ax", "ay", "az"]
+    cols = [log.gyr_b, log.acc_b]
+    if mag:
+        names += ["mx", "my", "mz"]
+        cols.append(log.mag_b)
+    if truth:
+        names += ["qw", "qx", "qy", "qz", "movement"]
+        cols += [log.truth_at_samples(), log.score_mask[:, None]]
+    data = np.hstack(cols)
+    with path.open("w") as f:
+        f.write(",".join(names) + "\n")
+        for t, row in zip(log.t_ns.tolist(), data.tolist(), strict=True):
+            cells = [repr(v) for v in row]
+            if truth:
+                cells[-1] = str(int(row[-1]))
+            f.write(f"{t}," + ",".join(cells) + "\n")
+    return path

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_logs import run_cli
+from cli_logs import run_cli, write_log_csv
 from scipy.spatial.transform import Rotation
 
 from esekf.calibrate import calibrate, find_rest, fit_magnetometer
@@ -133,17 +132,6 @@ def test_bad_sensor_tables_are_refused(tmp_path):
         load_sensor(p)
 
 
-def _write_csv(sim, path: Path) -> Path:
-    log = sim.log
-    q = log.truth_at_samples()
-    data = np.hstack([log.gyr_b, log.acc_b, log.mag_b, q, log.score_mask[:, None]])
-    with path.open("w") as f:
-        f.write("t_ns,gx,gy,gz,ax,ay,az,mx,my,mz,qw,qx,qy,qz,movement\n")
-        for t, row in zip(log.t_ns.tolist(), data.tolist(), strict=True):
-            f.write(f"{t}," + ",".join(repr(v) for v in row[:-1]) + f",{int(row[-1])}\n")
-    return path
-
-
 def _total_error(stdout: str) -> float:
     line = next(x for x in stdout.splitlines() if x.startswith("errors"))
     return float(line.split()[2].rstrip(","))
@@ -152,8 +140,8 @@ def _total_error(stdout: str) -> float:
 def test_calibrate_then_replay_with_the_profile_fixes_an_uncalibrated_magnetometer(tmp_path):
     """A profile read off one log of a sensor with a hard iron the size of the Earth's field
     lets the filter find the heading on another log of the same sensor."""
-    a = _write_csv(simulate(CONSUMER), tmp_path / "a.csv")
-    b = _write_csv(simulate(replace(CONSUMER, seed=4)), tmp_path / "b.csv")
+    a = write_log_csv(tmp_path / "a.csv", simulate(CONSUMER).log)
+    b = write_log_csv(tmp_path / "b.csv", simulate(replace(CONSUMER, seed=4)).log)
     p = run_cli(["calibrate", a, "--out", "sensor.toml"], cwd=tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     assert "ellipsoid fit" in p.stdout
@@ -168,9 +156,9 @@ def test_calibrate_then_replay_with_the_profile_fixes_an_uncalibrated_magnetomet
 
 
 def test_info_suggests_calibrate_for_an_uncalibrated_magnetometer_only(tmp_path):
-    bad = _write_csv(simulate(CONSUMER), tmp_path / "bad.csv")
-    good = _write_csv(simulate(replace(CONSUMER, mag_hard_iron_ut=(0.0, 0.0, 0.0),
-                                       mag_soft_iron=(0.0,) * 6)), tmp_path / "good.csv")
+    bad = write_log_csv(tmp_path / "bad.csv", simulate(CONSUMER).log)
+    clean = replace(CONSUMER, mag_hard_iron_ut=(0.0, 0.0, 0.0), mag_soft_iron=(0.0,) * 6)
+    good = write_log_csv(tmp_path / "good.csv", simulate(clean).log)
     p = run_cli(["info", bad], cwd=tmp_path, timeout=600)
     assert p.returncode == 0, p.stderr
     line = next(x for x in p.stdout.splitlines() if x.startswith("mag cal"))

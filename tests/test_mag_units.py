@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from cli_logs import write_log_csv
 
 import quatlib
 from esekf.config import FilterConfig
@@ -40,21 +41,12 @@ def test_the_unit_guess_from_the_earths_field(unit, norm):
     assert guess_mag_unit(mag)[0] == unit
 
 
-def _write_csv(path, log):
-    data = np.hstack([log.gyr_b, log.acc_b, log.mag_b])
-    with open(path, "w") as f:
-        f.write("t_ns,gx,gy,gz,ax,ay,az,mx,my,mz\n")
-        for t, row in zip(log.t_ns.tolist(), data.tolist(), strict=True):
-            f.write(f"{t}," + ",".join(repr(v) for v in row) + "\n")
-    return path
-
-
 @pytest.mark.parametrize(("unit", "to_ut"), [("G", 100.0), ("au", 1.0), ("nT", 1e-3)])
 def test_read_log_names_the_unit_it_assumed_and_converts_known_ones(tmp_path, unit, to_ut):
     from esekf.readers import read_log
 
     sim = simulate(replace(SIM, mag_unit=unit, duration_s=5.0))
-    path = _write_csv(tmp_path / "m.csv", sim.log)
+    path = write_log_csv(tmp_path / "m.csv", sim.log, truth=False)
     log = read_log(path)
     np.testing.assert_allclose(log.mag_b, sim.log.mag_b * to_ut, rtol=1e-12)
     assert any("looks like" in n and "--mag-unit overrides" in n for n in log.remarks), log.remarks
@@ -63,5 +55,6 @@ def test_read_log_names_the_unit_it_assumed_and_converts_known_ones(tmp_path, un
     np.testing.assert_allclose(forced.mag_b, sim.log.mag_b, rtol=1e-12)
     assert any("read as microtesla (--mag-unit)" in n for n in forced.remarks)
     # a log in microtesla is read as it is, without a notice
-    plain = read_log(_write_csv(tmp_path / "ut.csv", simulate(replace(SIM, duration_s=5.0)).log))
+    ut = simulate(replace(SIM, duration_s=5.0)).log
+    plain = read_log(write_log_csv(tmp_path / "ut.csv", ut, truth=False))
     assert plain.remarks == ()

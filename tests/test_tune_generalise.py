@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import replace
-from pathlib import Path
 
-import numpy as np
 import pytest
+from cli_logs import write_log_csv
 
 from esekf.cli import main
 from esekf.config import FilterConfig
@@ -46,18 +45,8 @@ def test_folds_report_the_starting_configuration_on_their_held_out_logs(opposite
         assert f.held_out_value > f.held_out_baseline
 
 
-def _csv(log, path: Path) -> Path:
-    q = log.truth_at_samples()
-    data = np.hstack([log.gyr_b, log.acc_b, q, log.score_mask[:, None]])
-    with path.open("w") as f:
-        f.write("t_ns,gx,gy,gz,ax,ay,az,qw,qx,qy,qz,movement\n")
-        for t, row in zip(log.t_ns.tolist(), data.tolist(), strict=True):
-            f.write(f"{t}," + ",".join(repr(v) for v in row[:-1]) + f",{int(row[-1])}\n")
-    return path
-
-
 def test_the_command_writes_the_start_when_tuning_does_not_generalise(opposite_logs, tmp_path, capsys):
-    paths = [_csv(log, tmp_path / f"{log.name}.csv") for log in opposite_logs]
+    paths = [write_log_csv(tmp_path / f"{log.name}.csv", log, mag=False) for log in opposite_logs]
     cfg = tmp_path / "base.toml"
     cfg.write_text(BASE.to_toml())
     argv = [*map(str, paths), "--config", str(cfg), "--6d", "--objective", "inclination", "--trials", "12",
