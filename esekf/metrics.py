@@ -67,17 +67,22 @@ def _heading_sin_cos(q_est: np.ndarray, q_gt: np.ndarray) -> tuple[float, float]
     return float(np.sum(np.sin(psi))), float(np.sum(np.cos(psi)))
 
 
-def heading_offset(q_est: np.ndarray, q_gt: np.ndarray) -> float:
+def heading_offset(q_est: np.ndarray, q_gt: np.ndarray, mask: np.ndarray | None = None) -> float:
     """The constant rotation about the reference z axis (rad) best aligning q_est to q_gt.
 
-    The circular mean of the signed heading errors: for 6D filters, whose heading is
-    arbitrary, this one offset per trial is removed before scoring.
+    The circular mean of the signed heading errors over ``mask`` (default: all rows): for
+    6D filters, whose heading is arbitrary, this one offset per trial is removed before
+    scoring. A block of rows at a time, so a long log's temporaries stay a block's.
     """
     q_est = np.asarray(q_est, dtype=np.float64).reshape(-1, 4)
     q_gt = np.asarray(q_gt, dtype=np.float64).reshape(-1, 4)
     s = c = 0.0
     for i in range(0, q_est.shape[0], BLOCK):
-        ds, dc = _heading_sin_cos(q_est[i : i + BLOCK], q_gt[i : i + BLOCK])
+        qe, qg = q_est[i : i + BLOCK], q_gt[i : i + BLOCK]
+        if mask is not None:
+            sel = mask[i : i + BLOCK]
+            qe, qg = qe[sel], qg[sel]
+        ds, dc = _heading_sin_cos(qe, qg)
         s, c = s + ds, c + dc
     return float(np.arctan2(s, c))
 
@@ -100,16 +105,10 @@ def score(
     if n == 0:
         raise ValueError("no samples to score (no valid ground truth inside the mask)")
     # A block of rows at a time: a long log's temporaries stay a block's, not the log's.
-    blocks = [(i, ok[i : i + BLOCK]) for i in range(0, ok.shape[0], BLOCK)]
-    offset = 0.0
-    if six_d:
-        s = c = 0.0
-        for i, sel in blocks:
-            ds, dc = _heading_sin_cos(q_est[i : i + BLOCK][sel], q_gt[i : i + BLOCK][sel])
-            s, c = s + ds, c + dc
-        offset = float(np.arctan2(s, c))
+    offset = heading_offset(q_est, q_gt, ok) if six_d else 0.0
     sq = np.zeros(3)
-    for i, sel in blocks:
+    for i in range(0, ok.shape[0], BLOCK):
+        sel = ok[i : i + BLOCK]
         qe, qg = q_est[i : i + BLOCK][sel], q_gt[i : i + BLOCK][sel]
         if six_d:
             qe = quatlib.boxplus_left(qe, np.array([0.0, 0.0, -offset]))

@@ -88,7 +88,7 @@ def test_one_fixed_layout_decoder_for_bags_equals_rosbags_deserializer(tmp_path,
         raws = [bytes(raw) for _, _, raw in reader.messages()]
         fast = _decode_fixed(raws, msgtype, ros == 2)
         slow = _decode_slow(reader, raws, msgtype, str(path), "/gt/pose")
-    assert fast is not None
+    assert fast[2].all()  # every message fits the standard layout
     assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
 
 

@@ -216,9 +216,9 @@ def test_numpy_decoding_equals_rosbags_deserializer(tmp_path: Path, ros: int) ->
                       truth_topics=())
     with AnyReader([path]) as reader:
         raws = [bytes(raw) for _, _, raw in reader.messages()]
-        fast = _decode_fixed(raws, 37, ros == 2)
+        fast = _decode_fixed(raws, "sensor_msgs/msg/Imu", ros == 2)
         slow = _decode_slow(reader, raws, "sensor_msgs/msg/Imu", str(path), "/imu/data")
-    assert fast is not None
+    assert fast[2].all()  # every message fits the standard layout
     assert np.array_equal(fast[0], slow[0])
     assert np.array_equal(fast[1], slow[1])
     f = fast[1]  # orientation xyzw, its covariance, rate, covariance, acceleration, covariance

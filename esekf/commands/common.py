@@ -274,3 +274,13 @@ def read_aid_streams(path: str | Path, args: argparse.Namespace, log: ImuLog, se
     for r in remarks:
         warn(f"{path}: {r}")
     return list(read.streams), prepared
+
+
+def log_aids(log_path: str | Path, args: argparse.Namespace, log: ImuLog) -> tuple[list, str]:
+    """The --aid-topic streams prepared for ``log``, and their settings as TOML for the
+    outputs (empty without --aid-topic)."""
+    settings = aid_settings(args)
+    if settings is None:
+        return [], ""
+    _, aids = read_aid_streams(log_path, args, log, settings)
+    return aids, "\n" + settings.to_toml(args.aid_topic)

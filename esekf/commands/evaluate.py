@@ -13,6 +13,7 @@ from esekf.commands.common import (
     add_read_arguments,
     config_header,
     effective_config,
+    log_aids,
     read_one,
 )
 
@@ -53,7 +54,6 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from esekf.aid_summary import aid_line
-    from esekf.commands.replay import _aids  # the same streams and settings as replay's
     from esekf.compiled import load
     from esekf.errors import LogError
     from esekf.progress import Progress
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
             log = read_one(path, args)
             if log.truth is None:
                 raise LogError("the log has no ground truth to evaluate against", path=str(path))
-            aids, aid_toml = _aids(Path(path), args, log)
+            aids, aid_toml = log_aids(Path(path), args, log)
             results = run_filter(log, config, aids=aids)
             if args.lag:
                 # the state itself: every candidate delay's report follows from it

@@ -16,8 +16,8 @@ from esekf.commands.common import (
     command_line,
     config_header,
     effective_config,
+    log_aids,
     positive_int,
-    read_aid_streams,
     read_one,
     refuse_overwriting,
     warn,
@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
     if args.aid_topic and args.smooth:
         args._subparser.error("--aid-topic: the smoother (--smooth) does not use aiding streams")
     log = read_one(log_path, args)
-    aids, aid_toml = _aids(log_path, args, log)
+    aids, aid_toml = log_aids(log_path, args, log)
     load(smoother=args.smooth, enabled=not args.quiet)
     if args.smooth:
         from esekf.smoother import smooth
@@ -262,16 +262,6 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(format_summary(log, results, summary, written))
     return 0
-
-
-def _aids(log_path: Path, args: argparse.Namespace, log) -> tuple[list, str]:
-    """The --aid-topic streams prepared for ``log``, and their settings as TOML for the
-    outputs (empty without --aid-topic)."""
-    settings = aid_settings(args)
-    if settings is None:
-        return [], ""
-    _, aids = read_aid_streams(log_path, args, log, settings)
-    return aids, "\n" + settings.to_toml(args.aid_topic)
 
 
 def _outputs(outs: list[Path], rrd: str | None) -> list[tuple[str, Path]]:

@@ -401,9 +401,7 @@ def _decode(reader: AnyReader, raws: list[bytes], msgtype: str, ros2: bool, src:
     """
     if msgtype not in _N_FLOATS and msgtype not in _ORIENTATION_ONLY:
         return _decode_slow(reader, raws, msgtype, src, topic)
-    fast = _decode_fixed(raws, msgtype, ros2, ok_only=True)
-    assert fast is not None
-    t_ns, floats, ok = fast
+    t_ns, floats, ok = _decode_fixed(raws, msgtype, ros2)
     if not ok.all():
         rest = np.flatnonzero(~ok)
         try:
@@ -438,16 +436,15 @@ def _standard_layout(msgtype: str, ros2: bool) -> tuple[FixedLayout, tuple[str, 
     return layout, stamp, floats
 
 
-def _decode_fixed(raws: list[bytes], what: int | str, ros2: bool, *, ok_only: bool = False):
-    """Header stamp and float64 fields of messages of a fixed-layout type (``what``: its
-    name, or the number of float64 fields of a "header and floats" type), decoded by
+def _decode_fixed(
+    raws: list[bytes], msgtype: str, ros2: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Header stamp and float64 fields of messages of a fixed-layout type, decoded by
     :func:`esekf.readers.cdr_imu.decode_fixed` with the type's standard definition.
 
-    Returns (t_ns, floats), or None when a message does not fit that layout (the caller
-    then deserializes); with ``ok_only``, (t_ns, floats, ok) where only rows ``ok`` are
-    filled.
+    Returns (t_ns, floats, ok): only rows ``ok`` are filled; the others do not fit that
+    layout and the caller deserializes them.
     """
-    msgtype = what if isinstance(what, str) else next(t for t, k in _N_FLOATS.items() if k == what)
     layout, stamp, paths = _standard_layout(msgtype, ros2)
     n_floats = len(paths)
     n = len(raws)
@@ -463,9 +460,7 @@ def _decode_fixed(raws: list[bytes], what: int | str, ros2: bool, *, ok_only: bo
         t_ns[ok] = sec * 1_000_000_000 + nsec
         for j, p in enumerate(paths):
             floats[ok, j] = res.values[p]
-    if ok_only:
-        return t_ns, floats, ok
-    return (t_ns, floats) if ok.all() else None
+    return t_ns, floats, ok
 
 
 def _decode_slow(
