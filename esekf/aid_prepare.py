@@ -10,15 +10,20 @@ vertical by its heading, flagged heading-only, as is any stream configured so.
 from __future__ import annotations
 
 import math
+import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 import quatlib
 from esekf.aid import AidArrays, AidStream
-from esekf.aid_config import AidConfig
+from esekf.aid_config import AidConfig, AidSettings
 from esekf.errors import LogError
 
-__all__ = ["nearest_sample", "prepare"]
+if TYPE_CHECKING:
+    from esekf.log import ImuLog
+
+__all__ = ["nearest_sample", "prepare", "prepare_log"]
 
 
 def nearest_sample(t_ns: np.ndarray, t_imu_ns: np.ndarray) -> np.ndarray:
@@ -83,3 +88,19 @@ def prepare(
         gate_timeout_s=cfg.gate_timeout_s,
         align_heading=cfg.align_heading,
     )
+
+
+def prepare_log(
+    log: ImuLog, settings: AidSettings | None = None, remarks: list[str] | None = None
+) -> list[AidArrays]:
+    """Every aiding stream of ``log`` (``ImuLog.aids``) prepared with ``settings`` (default:
+    :class:`AidConfig`'s defaults). The lines on samples outside the log go to ``remarks``,
+    or, without it, to :func:`warnings.warn`: they are never dropped in silence."""
+    settings = settings or AidSettings()
+    said: list[str] = [] if remarks is None else remarks
+    prepared = [prepare(s, settings.for_stream(s.name), log.t_ns, said) for s in log.aids]
+    if remarks is None:
+        for r in said:
+            warnings.warn(r, stacklevel=2)
+    return prepared
+

@@ -9,6 +9,9 @@ Conventions, fixed here for the whole package:
   IMU sample; the rows in between repeat the last sample and are not used for updates.
 - Ground truth: Hamilton, scalar first ``[w, x, y, z]``, sensor-to-reference
   (``v_ref = q (x) v_b (x) q*``), with its own timestamps.
+- ``aids``: any number of aiding streams (:class:`esekf.aid.AidStream`: an absolute
+  attitude or heading from another source), each at its own rate on the log's clock;
+  the readers fill them when asked (``ReadOptions.aid_topics``).
 
 Construction validates everything (shapes, finiteness, time order, gaps, units) and
 raises :class:`esekf.errors.LogError` naming the file, topic and sample index. Repairs
@@ -25,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from esekf.aid import AidStream
 from esekf.errors import LogError, Repair
 from esekf.validate import (
     LogPolicy,
@@ -107,9 +111,15 @@ class ImuLog:
     # magnetometer's unit assumed (one line each).
     remarks: tuple[str, ...] = ()
     policy: LogPolicy = field(default_factory=LogPolicy)
+    aids: tuple[AidStream, ...] = ()
 
     def __post_init__(self) -> None:
         where = {"path": self.source, "topic": self.topic}
+        aids = tuple(self.aids)
+        names = [a.name for a in aids]
+        if any(not isinstance(a, AidStream) for a in aids) or len(set(names)) != len(names):
+            raise LogError("aids must be AidStreams with distinct names", **where)
+        object.__setattr__(self, "aids", aids)
         t = np.asarray(self.t_ns)
         if t.ndim != 1 or t.dtype.kind not in "iu":
             raise LogError(f"timestamps must be a 1-D integer (ns) array, got {t.dtype} {t.shape}", **where)
@@ -216,6 +226,7 @@ class ImuLog:
             notices=self.notices,
             remarks=self.remarks,
             policy=self.policy,
+            aids=tuple(_aid_within(a, int(self.t_ns[start]), int(self.t_ns[stop - 1])) for a in self.aids),
         )
 
     def without_mag(self) -> ImuLog:
@@ -225,7 +236,19 @@ class ImuLog:
             score_mask=self.score_mask, frame_id=self.frame_id, name=self.name,
             source=self.source, topic=self.topic, provenance=dict(self.provenance),
             repairs=self.repairs, notices=self.notices, remarks=self.remarks, policy=self.policy,
+            aids=self.aids,
         )
+
+
+def _aid_within(a: AidStream, t0: int, t1: int) -> AidStream:
+    """The samples of ``a`` in [t0, t1] (a stream with none left keeps none)."""
+    keep = (a.t_ns >= t0) & (a.t_ns <= t1)
+    return AidStream(
+        name=a.name, kind=a.kind, t_ns=a.t_ns[keep],
+        q_as_wxyz=None if a.q_as_wxyz is None else a.q_as_wxyz[keep],
+        heading_rad=None if a.heading_rad is None else a.heading_rad[keep],
+        frame_id=a.frame_id, source=a.source,
+    )
 
 
 def make_log(

@@ -193,11 +193,15 @@ def run_filter(
     *,
     store_cov: bool = False,
     progress: Progress | None = None,
-    aids: Sequence[AidArrays] = (),
+    aids: Sequence[AidArrays] | None = None,
 ) -> Results:
-    """Run the filter over a validated log (and its aiding streams, see :func:`run_arrays`).
+    """Run the filter over a validated log and its aiding streams (see :func:`run_arrays`):
+    by default the log's own (``log.aids``), prepared with the default aid settings
+    (:func:`esekf.aid_prepare.prepare_log`); ``aids=()`` runs without them.
     6D when config.use_mag is False or the log has no magnetometer."""
     config = config or FilterConfig()
+    if aids is None:
+        aids = _log_aids(log)
     use_mag = config.use_mag and log.has_mag
     return run_arrays(
         log.t_ns,
@@ -218,7 +222,7 @@ def run_batch(
     *,
     threads: int | None = None,
     progress: Progress | None = None,
-    aids: Sequence[AidArrays] = (),
+    aids: Sequence[AidArrays] | None = None,
 ) -> np.ndarray:
     """K configurations over one log at once; returns q_wb (K, N, 4), Hamilton wxyz.
 
@@ -226,7 +230,7 @@ def run_batch(
     :func:`run_filter` gives it alone (the same compiled loop runs each, in chunks whose
     other outputs are scratch). The K filters are independent: ``threads`` Python threads
     (default: one per CPU) run them at once, the compiled loop releasing the GIL. aids: as
-    for :func:`run_filter`, each filter with its own aiding state.
+    for :func:`run_filter` (default: the log's own), each filter with its own aiding state.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -243,7 +247,7 @@ def run_batch(
     q = np.empty((K, n, 4))
     chunk = min(n, BATCH_CHUNK)
 
-    ad = _Aids(aids, n)
+    ad = _Aids(_log_aids(log) if aids is None else aids, n)
 
     def one(k: int) -> None:
         p = params[k]
@@ -275,3 +279,12 @@ def run_batch(
         progress(n, n)
     # JPL rows hold q_bw, the same numbers as the Hamilton q_wb (see results.from_kernel)
     return q
+
+
+def _log_aids(log: ImuLog) -> list[AidArrays]:
+    if not log.aids:
+        return []
+    from esekf.aid_prepare import prepare_log
+
+    return prepare_log(log)
+

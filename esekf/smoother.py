@@ -343,6 +343,12 @@ def smooth(
     """
     from esekf.kernel.loop import new_state, no_aids, run_log, run_log_recording
 
+    if log.aids:
+        raise ValueError(
+            f"the smoother does not use aiding streams, and {log.name} has "
+            f"{', '.join(a.name for a in log.aids)}: smooth a log without them"
+        )
+
     if method not in METHODS:
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     if segment < 1:

@@ -128,11 +128,10 @@ def evaluate(
     for j, (log, gt, streams) in enumerate(zip(logs, truths, streams_of, strict=True)):
         for g in groups:
             prepared = _prepared(streams, settings[g[0]], log)
-            extra = {"aids": prepared} if prepared else {}
             if objective == "nees":
                 out[g, j] = [_nees_objective(log, gt, configs[k], prepared) for k in g]
                 continue
-            q = run_batch(log, [configs[k] for k in g], **extra)
+            q = run_batch(log, [configs[k] for k in g], aids=prepared)
             for i, k in enumerate(g):
                 out[k, j] = metric(q[i], log, gt)
     return out
@@ -450,8 +449,9 @@ def tune(
     are at least 2 logs, else none). storage: where the study lives, as
     :func:`esekf.tune_storage.open_storage` reads it (default: a temporary journal file when
     jobs > 1, else in memory). study_name: default "esekf-<objective>". aids: each log's
-    aiding streams (the same names in every log); aid_settings: how they are used (the
-    ``[aid]`` table; default: AidConfig's defaults), the starting point of ``aid.`` params.
+    aiding streams (the same names in every log; default: the logs' own, ``ImuLog.aids``);
+    aid_settings: how they are used (the ``[aid]`` table; default: AidConfig's defaults),
+    the starting point of ``aid.`` params.
     """
     import optuna
 
@@ -469,6 +469,8 @@ def tune(
     base = base or FilterConfig()
     if six_d:
         base = base.with_overrides(use_mag=False)
+    if aids is None:
+        aids = [log.aids for log in logs]
     aid_names = _aid_names(logs, aids)
     tunable = {**DEFAULT_SPACE, **(AID_SPACE if aid_names else {})}
     names = list(params) if params else list(DEFAULT_SPACE)

@@ -147,6 +147,7 @@ def read_options(args: argparse.Namespace) -> ReadOptions:
         repair=args.repair,
         policy=policy,
         mag_unit=args.mag_unit,
+        aid_topics=tuple(getattr(args, "aid_topic", None) or ()),
     )
 
 
@@ -257,30 +258,22 @@ def aid_settings(args: argparse.Namespace):
     return settings
 
 
-def read_aid_streams(path: str | Path, args: argparse.Namespace, log: ImuLog, settings) -> tuple[list, list]:
-    """The --aid-topic streams of ``path`` (esekf.aid.AidStream) and each prepared for
-    ``log`` with ``settings`` (esekf.aid.AidArrays). Repairs and remarks (samples outside
-    the log) go to stderr, as the log's do."""
-    from esekf.aid_prepare import prepare
-    from esekf.aid_read import read_aids
-    from esekf.progress import Activity
+def prepare_aids(log: ImuLog, settings) -> list:
+    """The log's aiding streams prepared with ``settings`` (esekf.aid.AidArrays); the
+    samples outside the log are said on stderr, as the log's remarks are."""
+    from esekf.aid_prepare import prepare_log
 
-    with Activity("reading the aiding streams", enabled=not getattr(args, "quiet", False)):
-        read = read_aids(path, args.aid_topic, read_options(args))
-    for r in read.repairs:
-        warn(f"{path}: repaired: {r}")
     remarks: list[str] = []
-    prepared = [prepare(s, settings.for_stream(s.name), log.t_ns, remarks) for s in read.streams]
+    prepared = prepare_log(log, settings, remarks)
     for r in remarks:
-        warn(f"{path}: {r}")
-    return list(read.streams), prepared
+        warn(f"{log.source}: {r}")
+    return prepared
 
 
-def log_aids(log_path: str | Path, args: argparse.Namespace, log: ImuLog) -> tuple[list, str]:
-    """The --aid-topic streams prepared for ``log``, and their settings as TOML for the
-    outputs (empty without --aid-topic)."""
+def log_aids(args: argparse.Namespace, log: ImuLog) -> tuple[list, str]:
+    """The --aid-topic streams of ``log`` (read with it, see :func:`read_options`) prepared
+    for the filter, and their settings as TOML for the outputs (empty without --aid-topic)."""
     settings = aid_settings(args)
     if settings is None:
         return [], ""
-    _, aids = read_aid_streams(log_path, args, log, settings)
-    return aids, "\n" + settings.to_toml(args.aid_topic)
+    return prepare_aids(log, settings), "\n" + settings.to_toml(args.aid_topic)

@@ -51,7 +51,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
 
     from esekf.aid_summary import aid_line
     from esekf.compiled import load
@@ -71,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
             log = read_one(path, args)
             if log.truth is None:
                 raise LogError("the log has no ground truth to evaluate against", path=str(path))
-            aids, aid_toml = log_aids(Path(path), args, log)
+            aids, aid_toml = log_aids(args, log)
             results = run_filter(log, config, aids=aids)
             if args.lag:
                 # the state itself: every candidate delay's report follows from it

@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
     if args.aid_topic and args.smooth:
         args._subparser.error("--aid-topic: the smoother (--smooth) does not use aiding streams")
     log = read_one(log_path, args)
-    aids, aid_toml = log_aids(log_path, args, log)
+    aids, aid_toml = log_aids(args, log)
     load(smoother=args.smooth, enabled=not args.quiet)
     if args.smooth:
         from esekf.smoother import smooth

@@ -15,7 +15,7 @@ from esekf.commands.common import (
     config_header,
     effective_config,
     positive_int,
-    read_aid_streams,
+    prepare_aids,
     read_one,
     refuse_overwriting,
     warn,
@@ -212,9 +212,9 @@ def _aids(args: argparse.Namespace, logs: list):
     settings = aid_settings(args)
     if settings is None:
         return None, None
-    pairs = zip(args.logs, logs, strict=True)
-    streams = [read_aid_streams(path, args, log, settings)[0] for path, log in pairs]
-    return settings, streams
+    for log in logs:
+        prepare_aids(log, settings)
+    return settings, [log.aids for log in logs]
 
 
 class _PhaseBars:

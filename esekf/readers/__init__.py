@@ -31,6 +31,8 @@ class ReadOptions:
     microtesla, normalised ones ("au") kept (the filter needs only the field's direction and
     relative norm). None guesses it (esekf.validate.guess_mag_unit) unless the units check
     is off, which takes the numbers as microtesla.
+    aid_topics: the aiding streams to read into ``ImuLog.aids`` (topics, or CSV column
+    prefixes; see :mod:`esekf.aid_read`), in this order.
     """
 
     imu_topic: str | None = None
@@ -42,6 +44,7 @@ class ReadOptions:
     # the magnetometer's unit (a key of esekf.validate.MAG_UNITS_UT); None: guessed from the
     # field's norm and said in ImuLog.remarks
     mag_unit: str | None = None
+    aid_topics: tuple[str, ...] = ()
 
 
 def detect_format(path: Path) -> str:
@@ -87,7 +90,13 @@ def read_log(path: str | Path, options: ReadOptions | None = None, **kw) -> ImuL
     options = replace(options or ReadOptions(), **kw)
     path = Path(path)
     fmt = detect_format(path)
-    return _mag_in_microtesla(_read(path, fmt, options), options)
+    log = _mag_in_microtesla(_read(path, fmt, options), options)
+    if not options.aid_topics:
+        return log
+    from esekf.aid_read import read_aids
+
+    read = read_aids(path, options.aid_topics, options)
+    return replace(log, aids=read.streams, repairs=(*log.repairs, *read.repairs))
 
 
 def _mag_in_microtesla(log: ImuLog, options: ReadOptions) -> ImuLog:

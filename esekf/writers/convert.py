@@ -4,12 +4,12 @@ or a CSV file in the plain layout."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from esekf.aid_read import AidRead, aid_candidates, read_aids
+from esekf.aid_read import AidRead, aid_candidates
 from esekf.log import ImuLog
 from esekf.readers import ReadOptions, read_log
 from esekf.writers.atomic import clashing_output
@@ -19,7 +19,8 @@ __all__ = ["Converted", "convert", "left_behind"]
 
 @dataclass(frozen=True)
 class Converted:
-    """What was read and written: the log, and the aiding streams read (with any repairs)."""
+    """What was read and written: the log, and the aiding streams read (``log.aids``; their
+    repairs are among ``log.repairs``)."""
 
     log: ImuLog
     aids: AidRead
@@ -34,8 +35,8 @@ def convert(
     aid_topics: Sequence[str] = (),
     **write_kw,
 ) -> Converted:
-    """Read ``in_path`` with :func:`esekf.readers.read_log` (and its aiding streams
-    ``aid_topics`` with :func:`esekf.aid_read.read_aids`) and write them: to an ``.mcap``
+    """Read ``in_path`` and its aiding streams ``aid_topics`` with
+    :func:`esekf.readers.read_log` and write them: to an ``.mcap``
     with :func:`esekf.writers.ros2_log.write_ros2_log`, to a ``.csv`` with
     :func:`esekf.writers.csv_log.write_log_csv` (``write_kw``: the writer's options, such as
     an MCAP's topics and compression).
@@ -51,8 +52,8 @@ def convert(
     suffix = out_path.suffix.lower()
     if suffix not in (".mcap", ".csv"):
         raise ValueError(f"{out_path}: the output file name must end in .mcap or .csv")
-    log = read_log(in_path, options)
-    aids = read_aids(in_path, list(aid_topics), options)
+    log = read_log(in_path, replace(options or ReadOptions(), aid_topics=tuple(aid_topics)))
+    aids = AidRead(log.aids)  # their repairs are the log's (log.repairs)
     remarks: list[str] = []
     if suffix == ".csv":
         from esekf.writers.csv_log import write_log_csv
@@ -75,8 +76,6 @@ def convert(
 def _within(stream, log: ImuLog, remarks: list[str]):
     """The stream's samples within the IMU log's time span: a CSV holds aid samples only
     on IMU rows. The ones left out are said in ``remarks``."""
-    from dataclasses import replace
-
     t = np.asarray(stream.t_ns, np.int64)
     keep = (t >= log.t_ns[0]) & (t <= log.t_ns[-1])
     if keep.all():
