@@ -6,13 +6,16 @@ of row-major 9-tuples, loaded once per step and stored once: the compiler keeps 
 registers instead of reloading the numbers around every update. The first three come from
 the (6, 6) array P; the offset's three from the auxiliary state (layout A_P_TO, A_P_BO,
 A_P_OO), all zero without offset states (:func:`has_offset`), in which case every
-operation leaves them alone and does exactly the arithmetic of the 6-state filter. The
-diagonal blocks are symmetrised by every operation, so P is symmetric by construction.
+operation leaves them alone and does exactly the arithmetic of the 6-state filter. Every
+operation leaves the diagonal blocks exactly symmetric (it computes their upper triangles
+and mirrors them, or symmetrises them), so P is symmetric by construction.
 
 Propagation exploits the block structure of F (Sola 2017 sec. 5.4.3, eqs. (269)-(270);
 sec. 7.2.3 for the global error); updates use the Joseph form (sec. 6.1) expanded to
-P - K M^T - M K^T + K S K^T with M = P H^T, valid for any gain K; the reset applies the
-Jacobian G of sec. 6.3 (eqs. (286)-(287)) or its global twin of sec. 7.3.3.
+P - K M^T - M K^T + K S K^T with M = P H^T, valid for any gain K, which the attitude-block
+updates write as P + K V^T + V K^T with V = K S / 2 - M (one symmetric pair of outer
+products per row of H instead of three products); the reset applies the Jacobian G of
+sec. 6.3 (eqs. (286)-(287)) or its global twin of sec. 7.3.3.
 """
 
 from __future__ import annotations
@@ -79,11 +82,11 @@ def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo):
     Pbt = m3.t(Ptb)
     C = m3.axpy(1.0, m3.mul(B, Pbt), m3.mul(A, Ptt))  # A Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), m3.mul(A, Ptb))  # A Ptb + B Pbb
-    Ntt = m3.add_diag(m3.axpy(1.0, m3.mul_t(D, B), m3.mul_t(C, A)), q_tt)  # C A^T + D B^T
+    Ntt = m3.add_diag(m3.mul_t_sym(C, A, D, B), q_tt)  # C A^T + D B^T, symmetric
     if has_offset(Pb):
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), m3.mul(A, Pto))  # A Pto + B Pbo
         Poo = m3.add_diag(Poo, q_oo)
-    return (m3.sym(Ntt), m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
+    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
 
 
 @kernel
@@ -134,17 +137,6 @@ def project_gain(k, u, mode):
 
 
 @kernel
-def _joseph_block(B, ki1, mj1, ki2, mj2, ai1, ai2, kj1, mi1, kj2, mi2):
-    """Block (i, j) of P - K M^T - M K^T + (K S) K^T for a two-column K and M."""
-    B = m3.add_outer(B, -1.0, ki1, mj1)
-    B = m3.add_outer(B, -1.0, ki2, mj2)
-    B = m3.add_outer(B, -1.0, mi1, kj1)
-    B = m3.add_outer(B, -1.0, mi2, kj2)
-    B = m3.add_outer(B, 1.0, ai1, kj1)
-    return m3.add_outer(B, 1.0, ai2, kj2)
-
-
-@kernel
 def theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, u, mode, ub, mode_b, cb):
     """Joseph-form update for two rows on the attitude block; returns (P, dx = K y).
 
@@ -163,19 +155,22 @@ def theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, u, mode, ub, mode_b, cb):
     k2t = project_gain(m3.lin2(i12, m1t, i22, m2t), u, mode)
     k1b = project_gain(m3.lin2(cb * i11, m1b, cb * i12, m2b), ub, mode_b)
     k2b = project_gain(m3.lin2(cb * i12, m1b, cb * i22, m2b), ub, mode_b)
-    # K S, kept explicit: this is what makes the expansion the Joseph form for any K.
-    a1t = m3.lin2(s11, k1t, s12, k2t)
-    a1b = m3.lin2(s11, k1b, s12, k2b)
-    a2t = m3.lin2(s12, k1t, s22, k2t)
-    a2b = m3.lin2(s12, k1b, s22, k2b)
-    Ntt = _joseph_block(Ptt, k1t, m1t, k2t, m2t, a1t, a2t, k1t, m1t, k2t, m2t)
-    Ntb = _joseph_block(Ptb, k1t, m1b, k2t, m2b, a1t, a2t, k1b, m1t, k2b, m2t)
-    Nbb = _joseph_block(Pbb, k1b, m1b, k2b, m2b, a1b, a2b, k1b, m1b, k2b, m2b)
+    # V = K S / 2 - M, with K S kept explicit: P + K V^T + V K^T is the Joseph form for any K
+    v1t = m3.lin2(0.5 * s11, k1t, 0.5 * s12, k2t)
+    v1b = m3.lin2(0.5 * s11, k1b, 0.5 * s12, k2b)
+    v2t = m3.lin2(0.5 * s12, k1t, 0.5 * s22, k2t)
+    v2b = m3.lin2(0.5 * s12, k1b, 0.5 * s22, k2b)
+    v1t, v1b = m3.v_axpy(-1.0, m1t, v1t), m3.v_axpy(-1.0, m1b, v1b)
+    v2t, v2b = m3.v_axpy(-1.0, m2t, v2t), m3.v_axpy(-1.0, m2b, v2b)
+    Ntt = m3.sym_pair(m3.sym_pair(Ptt, k1t, v1t), k2t, v2t)
+    Ntb = m3.add_outer(m3.add_outer(Ptb, 1.0, k1t, v1b), 1.0, v1t, k1b)
+    Ntb = m3.add_outer(m3.add_outer(Ntb, 1.0, k2t, v2b), 1.0, v2t, k2b)
+    Nbb = m3.sym_pair(m3.sym_pair(Pbb, k1b, v1b), k2b, v2b)
     dx = (
         k1t[0] * y1 + k2t[0] * y2, k1t[1] * y1 + k2t[1] * y2, k1t[2] * y1 + k2t[2] * y2,
         k1b[0] * y1 + k2b[0] * y2, k1b[1] * y1 + k2b[1] * y2, k1b[2] * y1 + k2b[2] * y2,
     )
-    return (m3.sym(Ntt), Ntb, m3.sym(Nbb), Pb[3], Pb[4], Pb[5]), dx
+    return (Ntt, Ntb, Nbb, Pb[3], Pb[4], Pb[5]), dx
 
 
 @kernel
@@ -197,12 +192,15 @@ def theta_update1(Pb, h, y, s, u, mode, ub, mode_b, cb):
     sb = cb * si
     kt = project_gain((mt[0] * si, mt[1] * si, mt[2] * si), u, mode)
     kb = project_gain((mb[0] * sb, mb[1] * sb, mb[2] * sb), ub, mode_b)
-    # P - k m^T - m k^T + s k k^T (the Joseph form for any gain k)
-    Ntt = m3.add_outer(m3.add_outer(m3.add_outer(Ptt, -1.0, kt, mt), -1.0, mt, kt), s, kt, kt)
-    Ntb = m3.add_outer(m3.add_outer(m3.add_outer(Ptb, -1.0, kt, mb), -1.0, mt, kb), s, kt, kb)
-    Nbb = m3.add_outer(m3.add_outer(m3.add_outer(Pbb, -1.0, kb, mb), -1.0, mb, kb), s, kb, kb)
+    # P - k m^T - m k^T + s k k^T (the Joseph form for any gain k) = P + k v^T + v k^T with
+    # v = s k / 2 - m
+    vt = m3.lin2(0.5 * s, kt, -1.0, mt)
+    vb = m3.lin2(0.5 * s, kb, -1.0, mb)
+    Ntt = m3.sym_pair(Ptt, kt, vt)
+    Ntb = m3.add_outer(m3.add_outer(Ptb, 1.0, kt, vb), 1.0, vt, kb)
+    Nbb = m3.sym_pair(Pbb, kb, vb)
     dx = (kt[0] * y, kt[1] * y, kt[2] * y, kb[0] * y, kb[1] * y, kb[2] * y)
-    return (m3.sym(Ntt), Ntb, m3.sym(Nbb), Pb[3], Pb[4], Pb[5]), dx
+    return (Ntt, Ntb, Nbb, Pb[3], Pb[4], Pb[5]), dx
 
 
 @kernel
@@ -268,7 +266,8 @@ def reset(Pb, dx, sign):
     Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
     if has_offset(Pb):
         Pto = m3.mul(G, Pto)
-    return (m3.sym(m3.mul_t(m3.mul(G, Ptt), G)), m3.mul(G, Ptb), Pbb, Pto, Pbo, Poo)
+    W = m3.mul(G, Ptt)
+    return (m3.mul_t_sym1(W, G), m3.mul(G, Ptb), Pbb, Pto, Pbo, Poo)
 
 
 @kernel

@@ -164,3 +164,42 @@ def scale(a, X):
 def lin2(a, x, b, y):
     """a x + b y for 3-vectors."""
     return (a * x[0] + b * y[0], a * x[1] + b * y[1], a * x[2] + b * y[2])
+
+
+@kernel
+def sym_pair(A, k, v):
+    """A + k v^T + v k^T for a symmetric A: the upper triangle computed, the lower its mirror,
+    so the result is exactly symmetric."""
+    a00 = A[0] + k[0] * v[0] + v[0] * k[0]
+    a01 = A[1] + k[0] * v[1] + v[0] * k[1]
+    a02 = A[2] + k[0] * v[2] + v[0] * k[2]
+    a11 = A[4] + k[1] * v[1] + v[1] * k[1]
+    a12 = A[5] + k[1] * v[2] + v[1] * k[2]
+    a22 = A[8] + k[2] * v[2] + v[2] * k[2]
+    return (a00, a01, a02, a01, a11, a12, a02, a12, a22)
+
+
+@kernel
+def mul_t_sym(A, B, C, D):
+    """A B^T + C D^T where the sum is known to be symmetric: the upper triangle computed, the
+    lower its mirror."""
+    a00 = A[0] * B[0] + A[1] * B[1] + A[2] * B[2] + C[0] * D[0] + C[1] * D[1] + C[2] * D[2]
+    a01 = A[0] * B[3] + A[1] * B[4] + A[2] * B[5] + C[0] * D[3] + C[1] * D[4] + C[2] * D[5]
+    a02 = A[0] * B[6] + A[1] * B[7] + A[2] * B[8] + C[0] * D[6] + C[1] * D[7] + C[2] * D[8]
+    a11 = A[3] * B[3] + A[4] * B[4] + A[5] * B[5] + C[3] * D[3] + C[4] * D[4] + C[5] * D[5]
+    a12 = A[3] * B[6] + A[4] * B[7] + A[5] * B[8] + C[3] * D[6] + C[4] * D[7] + C[5] * D[8]
+    a22 = A[6] * B[6] + A[7] * B[7] + A[8] * B[8] + C[6] * D[6] + C[7] * D[7] + C[8] * D[8]
+    return (a00, a01, a02, a01, a11, a12, a02, a12, a22)
+
+
+@kernel
+def mul_t_sym1(A, B):
+    """A B^T where it is known to be symmetric: the upper triangle computed, the lower its
+    mirror."""
+    a00 = A[0] * B[0] + A[1] * B[1] + A[2] * B[2]
+    a01 = A[0] * B[3] + A[1] * B[4] + A[2] * B[5]
+    a02 = A[0] * B[6] + A[1] * B[7] + A[2] * B[8]
+    a11 = A[3] * B[3] + A[4] * B[4] + A[5] * B[5]
+    a12 = A[3] * B[6] + A[4] * B[7] + A[5] * B[8]
+    a22 = A[6] * B[6] + A[7] * B[7] + A[8] * B[8]
+    return (a00, a01, a02, a01, a11, a12, a02, a12, a22)
