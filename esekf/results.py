@@ -121,5 +121,13 @@ def from_kernel(
         meta=meta or {},
         aids=aids,
         mag_offset=recs[:, layout.R_MAG_OFFSET : layout.R_MAG_OFFSET + 3],
-        mag_offset_sigma=np.sqrt(recs[:, layout.R_MAG_OFFSET_VAR : layout.R_MAG_OFFSET_VAR + 3]),
+        mag_offset_sigma=_offset_sigma(recs, config),
     )
+
+
+def _offset_sigma(recs: np.ndarray, config: FilterConfig) -> np.ndarray:
+    """The offset's sigmas; without its states all zero, which a fresh zeroed array holds
+    without touching (or square-rooting) N x 3 numbers."""
+    if config.mag_offset_sigma > 0.0:
+        return np.sqrt(recs[:, layout.R_MAG_OFFSET_VAR : layout.R_MAG_OFFSET_VAR + 3])
+    return np.zeros((recs.shape[0], 3))

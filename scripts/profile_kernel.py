@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             cases[(name, "run_log")] = (cfg, 4)
     # each case restarts from a fresh state so every round filters the same samples
     times: dict[tuple[str, str], list[float]] = {k: [] for k in cases}
-    for k, (cfg, mode) in cases.items():
+    for cfg, mode in cases.values():
         stage(cfg, mode)()  # compile, warm
     for _ in range(args.repeat):
         for k, (cfg, mode) in cases.items():

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from esekf.kernel import cov
-from esekf.kernel.layout import A_P_BO, A_P_OO, A_P_TO, N_AUX
+from esekf.kernel.layout import A_MO_INIT, A_P_BO, A_P_OO, A_P_TO, N_AUX
 
 
 def _t(a: np.ndarray) -> tuple[float, ...]:
@@ -28,7 +28,7 @@ def test_predict_is_the_dense_product(seed, q_tt, q_tb, q_bb):
     aux = np.zeros(N_AUX)
     Pb = cov.load(P, aux)
     out = np.zeros((6, 6))
-    cov.store(out, aux, cov.predict(Pb, _t(A), _t(B), q_tt, q_tb, q_bb, 1.0))
+    cov.store(out, aux, cov.predict(Pb, _t(A), _t(B), q_tt, q_tb, q_bb, 1.0, False))
     np.testing.assert_allclose(out, expect, rtol=1e-12, atol=1e-14)
     assert not np.any(aux)  # no offset states: their blocks stay untouched
 
@@ -51,8 +51,10 @@ def test_predict_with_offset_states_is_the_dense_product(seed, q_tt, q_tb, q_bb,
     aux[A_P_TO : A_P_TO + 9] = P[:3, 6:].ravel()
     aux[A_P_BO : A_P_BO + 9] = P[3:6, 6:].ravel()
     aux[A_P_OO : A_P_OO + 9] = P[6:, 6:].ravel()
+    aux[A_MO_INIT] = 1.0
     out = np.zeros((6, 6))
-    cov.store(out, aux, cov.predict(cov.load(P[:6, :6].copy(), aux), _t(A), _t(B), q_tt, q_tb, q_bb, q_oo))
+    Pb = cov.load(P[:6, :6].copy(), aux)
+    cov.store(out, aux, cov.predict(Pb, _t(A), _t(B), q_tt, q_tb, q_bb, q_oo, True))
     got = np.zeros((9, 9))
     got[:6, :6] = out
     got[:3, 6:] = aux[A_P_TO : A_P_TO + 9].reshape(3, 3)
@@ -80,3 +82,40 @@ def test_reset_with_offset_states_is_the_dense_product(seed, sign):
     for blk, (a, b) in zip(got, corners, strict=True):
         want = expect[a : a + 3, b : b + 3]
         np.testing.assert_allclose(np.reshape(blk, (3, 3)), want, rtol=1e-12, atol=1e-14)
+
+
+def test_a_destroyed_offset_block_is_rebuilt_not_dropped():
+    """With the offset's states on, a NaN in their variance (only reachable through destroyed
+    numbers) is rebuilt by the guard at the next predict, and the filter goes on with the
+    offset's states: it never drops to the 6-state arithmetic with the NaN kept in its state,
+    and never emits NaN."""
+    from esekf.config import FilterConfig
+    from esekf.filter import Eskf
+    from esekf.kernel.layout import A_MO
+    from esekf.simulate import SimConfig, simulate
+
+    log = simulate(SimConfig(duration_s=30.0, seed=1, mag_hard_iron_ut=(30.0, -20.0, 15.0))).log
+    f = Eskf(FilterConfig(mag_offset_sigma=1.0, mag_offset_rw=0.002))
+    dt = np.r_[0.0, np.diff(log.t_ns) * 1e-9]
+
+    def run(i0, i1):
+        for i in range(i0, i1):
+            f.step(dt[i], log.gyr_b[i], log.acc_b[i], log.mag_b[i] if log.mag_new[i] else None)
+
+    half = len(log) // 2
+    run(0, half)
+    f._aux[A_P_OO] = np.nan  # the offset's x variance destroyed
+    run(half, half + 1)
+    P9 = np.zeros((9, 9))
+    P9[:6, :6] = f.covariance
+    P9[:3, 6:] = f._aux[A_P_TO : A_P_TO + 9].reshape(3, 3)
+    P9[3:6, 6:] = f._aux[A_P_BO : A_P_BO + 9].reshape(3, 3)
+    P9[6:, 6:] = f._aux[A_P_OO : A_P_OO + 9].reshape(3, 3)
+    P9[6:, :6] = P9[:6, 6:].T
+    assert np.all(np.isfinite(P9))
+    assert np.linalg.eigvalsh(P9).min() > 0.0
+    o_mid = f._aux[A_MO : A_MO + 3].copy()
+    run(half + 1, len(log))
+    # still estimated: the offset moves on, through its x component too
+    assert np.all(np.isfinite(f._aux[A_MO : A_MO + 3])) and f._aux[A_MO] != o_mid[0]
+    assert np.all(np.isfinite(f.q_wb)) and np.isfinite(f._aux[A_P_OO])

@@ -5,7 +5,7 @@ The covariance travels through a step as a tuple ``Pb = (Ptt, Ptb, Pbb, Pto, Pbo
 of row-major 9-tuples, loaded once per step and stored once: the compiler keeps it in
 registers instead of reloading the numbers around every update. The first three come from
 the (6, 6) array P; the offset's three from the auxiliary state (layout A_P_TO, A_P_BO,
-A_P_OO), all zero without offset states (:func:`has_offset`), in which case every
+A_P_OO), all zero without offset states (:func:`offset_on`), in which case every
 operation leaves them alone and does exactly the arithmetic of the 6-state filter. Every
 operation leaves the diagonal blocks exactly symmetric (it computes their upper triangles
 and mirrors them, or symmetrises them), so P is symmetric by construction.
@@ -24,7 +24,7 @@ import math
 
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
-from esekf.kernel.layout import A_P_BO, A_P_OO, A_P_TO
+from esekf.kernel.layout import A_MO_INIT, A_P_BO, A_P_OO, A_P_TO
 
 ZERO9 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 ONES3 = (1.0, 1.0, 1.0)
@@ -45,9 +45,12 @@ def load(P, aux):
 
 
 @kernel
-def has_offset(Pb):
-    """True when the blocks carry the magnetometer offset (its variance is positive)."""
-    return Pb[5][0] > 0.0
+def offset_on(aux):
+    """True when the filter carries the magnetometer offset's states: configured
+    (mag_offset_sigma > 0) and their prior set, at the first magnetometer update (A_MO_INIT is
+    set only then). Keyed on that, never on the blocks' values, so that a destroyed offset
+    block is repaired (:func:`guard`), not silently dropped to the 6-state arithmetic."""
+    return aux[A_MO_INIT] > 0.5
 
 
 @kernel
@@ -62,7 +65,7 @@ def store(P, aux, Pb):
             P[3 + i, 3 + j] = Pbb[3 * i + j]
             P[i, 3 + j] = Ptb[3 * i + j]
             P[3 + j, i] = Ptb[3 * i + j]
-    if has_offset(Pb):
+    if offset_on(aux):
         Poo = m3.sym(Poo)
         for i in range(9):
             aux[A_P_TO + i] = Pto[i]
@@ -71,9 +74,10 @@ def store(P, aux, Pb):
 
 
 @kernel
-def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo):
+def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off):
     """F P F^T + Q for F = [[A, B, 0], [0, I, 0], [0, 0, I]] (Sola 2017 sec. 5.4.3 eq. (269);
-    sec. 7.2.3); the offset, a random walk, enters nothing and nothing enters it.
+    sec. 7.2.3); the offset (off: its states are on, :func:`offset_on`), a random walk,
+    enters nothing and nothing enters it.
 
     Q is passed as its blocks: q_tt I, the cross block q_tb B (the bias noise enters the
     attitude error through B while it integrates over the step), q_bb I and q_oo I.
@@ -83,7 +87,7 @@ def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo):
     C = m3.axpy(1.0, m3.mul(B, Pbt), m3.mul(A, Ptt))  # A Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), m3.mul(A, Ptb))  # A Ptb + B Pbb
     Ntt = m3.add_diag(m3.mul_t_sym(C, A, D, B), q_tt)  # C A^T + D B^T, symmetric
-    if has_offset(Pb):
+    if off:
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), m3.mul(A, Pto))  # A Pto + B Pbo
         Poo = m3.add_diag(Poo, q_oo)
     return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
@@ -257,14 +261,15 @@ def reset(Pb, dx, sign):
     """G P G^T with G = diag(I + sign [dtheta / 2]x, I, I), dtheta = dx[0:3].
 
     sign = -1 for the local error (Sola sec. 6.3, eq. (287)); +1 for the global error
-    (sec. 7.3.3).
+    (sec. 7.3.3). A dx of nine (:func:`full_update`'s, with the offset's states) turns the
+    offset's cross block too; one of six leaves it.
     """
     hx = 0.5 * sign * dx[0]
     hy = 0.5 * sign * dx[1]
     hz = 0.5 * sign * dx[2]
     G = (1.0, -hz, hy, hz, 1.0, -hx, -hy, hx, 1.0)
     Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
-    if has_offset(Pb):
+    if len(dx) > 6:
         Pto = m3.mul(G, Pto)
     W = m3.mul(G, Ptt)
     return (m3.mul_t_sym1(W, G), m3.mul(G, Ptb), Pbb, Pto, Pbo, Poo)
@@ -282,21 +287,26 @@ def _guard_scale(d, cap):
 
 
 @kernel
-def guard(Pb, var_max_theta, var_max_bias):
+def guard(Pb, var_max_theta, var_max_bias, off, var_offset):
     """Keep P usable: cap variances, and repair a non-positive or non-finite diagonal.
 
     Capping scales row and column i by the same factor (a congruence D P D, which keeps P
     positive definite); a destroyed row (only reachable through numerically destroyed
-    input) is replaced by a diagonal prior. The offset's cross blocks are scaled with the
-    rows they share; its own variance is not capped (it has the field's unit). Returns
-    (changed, P).
+    input) is replaced by a diagonal prior. With the offset's states (off) its block is
+    checked too: its variance is not capped (it has the field's unit), a destroyed row of it
+    is rebuilt with var_offset, and the cross blocks are scaled with the rows they share.
+    Returns (changed, P).
     """
     Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
     st = (_guard_scale(Ptt[0], var_max_theta), _guard_scale(Ptt[4], var_max_theta),
           _guard_scale(Ptt[8], var_max_theta))
     sb = (_guard_scale(Pbb[0], var_max_bias), _guard_scale(Pbb[4], var_max_bias),
           _guard_scale(Pbb[8], var_max_bias))
-    if st[0] == 1.0 and st[1] == 1.0 and st[2] == 1.0 and sb[0] == 1.0 and sb[1] == 1.0 and sb[2] == 1.0:
+    so = ONES3
+    if off:
+        so = (_guard_scale(Poo[0], math.inf), _guard_scale(Poo[4], math.inf), _guard_scale(Poo[8], math.inf))
+    if (st[0] == 1.0 and st[1] == 1.0 and st[2] == 1.0 and sb[0] == 1.0 and sb[1] == 1.0 and sb[2] == 1.0
+            and so[0] == 1.0 and so[1] == 1.0 and so[2] == 1.0):  # fmt: skip
         return False, Pb
     Ntt = _scale_block(Ptt, st, st)
     Ntb = _scale_block(Ptb, st, sb)
@@ -308,9 +318,13 @@ def guard(Pb, var_max_theta, var_max_bias):
     Nbb = (Nbb[0] if sb[0] > 0.0 else var_max_bias, Nbb[1], Nbb[2],
            Nbb[3], Nbb[4] if sb[1] > 0.0 else var_max_bias, Nbb[5],
            Nbb[6], Nbb[7], Nbb[8] if sb[2] > 0.0 else var_max_bias)
-    if has_offset(Pb):
-        Pto = _scale_block(Pto, st, ONES3)
-        Pbo = _scale_block(Pbo, sb, ONES3)
+    if off:
+        Pto = _scale_block(Pto, st, so)
+        Pbo = _scale_block(Pbo, sb, so)
+        Poo = _scale_block(Poo, so, so)
+        Poo = (Poo[0] if so[0] > 0.0 else var_offset, Poo[1], Poo[2],
+               Poo[3], Poo[4] if so[1] > 0.0 else var_offset, Poo[5],
+               Poo[6], Poo[7], Poo[8] if so[2] > 0.0 else var_offset)
     return True, (Ntt, Ntb, Nbb, Pto, Pbo, Poo)
 
 

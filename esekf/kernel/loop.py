@@ -77,12 +77,13 @@ def run_log(
         j1 = j0
         while j1 < m and aid_idx[j1] <= i:
             j1 += 1
+        # the step records straight into its output row (copied into rec once, at the end)
         if have_mag:
             mag_i = (mag[i, 0], mag[i, 1], mag[i, 2])
-            f = step(x, P, aux, rec, p, gyr_i, acc_i, mag_i, mag_new[i], dt[i],
+            f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, mag_i, mag_new[i], dt[i],
                      aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1)  # fmt: skip
         else:
-            f = step(x, P, aux, rec, p, gyr_i, acc_i, (0.0, 0.0, 0.0), False, dt[i],
+            f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, (0.0, 0.0, 0.0), False, dt[i],
                      aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1)  # fmt: skip
         j0 = j1
         q = reported_q(x, aux, p)
@@ -92,13 +93,14 @@ def run_log(
             b_out[i, j] = x[L.X_B + j]
         for j in range(L.N_ERR):
             var_out[i, j] = P[j, j]
-        for j in range(L.N_REC):
-            rec_out[i, j] = rec[j]
         flags_out[i] = f
         if store_cov:
             for a in range(L.N_ERR):
                 for b in range(L.N_ERR):
                     cov_out[i, a, b] = P[a, b]
+    if n > 0:
+        for j in range(L.N_REC):
+            rec[j] = rec_out[n - 1, j]
 
 
 @entry

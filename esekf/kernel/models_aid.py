@@ -24,7 +24,7 @@ import math
 from esekf.kernel import layout as L
 from esekf.kernel import update as U
 from esekf.kernel.jit import kernel
-from esekf.kernel.rot import qconj, qlog, qmul_h, qmul_j, qnormalize, r_wb, rotmat_h, to_hamilton_wb
+from esekf.kernel.rot import boxminus, qconj, qmul_h, qnormalize, r_wb, rotmat_h, to_hamilton_wb
 from esekf.kernel.state import state_q, up_axis
 
 _HEADING_MIN_H2 = 1e-6  # the x axis within 0.06 deg of vertical: no heading
@@ -59,14 +59,9 @@ def heading_row(R, glob):
 
 @kernel
 def attitude_residual(q, z, jpl, glob):
-    """The error-frame rotation vector y with q (+) y = z (both in the filter's convention)."""
-    if jpl:
-        # local: z = Exp(y) (x)_J q; global: z = q (x)_J Exp(y)
-        dq = qmul_j(qconj(q), z) if glob else qmul_j(z, qconj(q))
-    else:
-        # local: z = q (x) Exp(y); global: z = Exp(y) (x) q
-        dq = qmul_h(z, qconj(q)) if glob else qmul_h(qconj(q), z)
-    return qlog(dq)
+    """The error-frame rotation vector y with q (+) y = z (both in the filter's convention):
+    z [-] q, world-frame for the global error."""
+    return boxminus(z, q, glob, jpl)
 
 
 @kernel

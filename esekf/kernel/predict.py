@@ -65,14 +65,17 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     q_bb = nb2 * dt
     # the offset's random walk, relative to the reference field (unit-free)
     q_oo = (p[L.P_MAG_OFFSET_RW] * aux[L.A_MREF_NORM]) ** 2 * dt
+    off = cov.offset_on(aux)
+    # a destroyed offset block is rebuilt with the offset's prior, relative to the field
+    var_off = (p[L.P_MAG_OFFSET_SIGMA] * aux[L.A_MREF_NORM]) ** 2
     if dt > p[L.P_MAX_DT]:
         # A gap: integrating one held sample over it would invent a rotation. Keep the
         # attitude, let its uncertainty grow as if the rate were unknown at GAP_RATE.
         Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
-        if cov.has_offset(Pb):
+        if off:
             Poo = m3.add_diag(Poo, q_oo)
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
-        _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS)
+        _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
     th = (w0 * dt, w1 * dt, w2 * dt)
@@ -82,7 +85,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     dq = qexp(th[0], th[1], th[2])
     q = state_q(x)
     A, B = transition(q, th, dq, dt, p)
-    Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo)
+    Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off)
     q = compose_body(q, dq, jpl)
     for i in range(4):
         x[L.X_Q + i] = q[i]
@@ -90,7 +93,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         qi = qnormalize(qmul_h((aux[L.A_QI], aux[L.A_QI + 1], aux[L.A_QI + 2], aux[L.A_QI + 3]), dq))
         for i in range(4):
             aux[L.A_QI + i] = qi[i]
-    changed, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS)
+    changed, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off)
     if changed:
         flags |= L.F_COV_CLAMPED
     return flags, Pb, A, B

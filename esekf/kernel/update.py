@@ -16,7 +16,7 @@ touches are multiplied:
 
 A measurement with rows on both blocks would be a new kind here, not a new routine.
 
-With the magnetometer offset's states (:func:`esekf.kernel.cov.has_offset`) every kind
+With the magnetometer offset's states (:func:`esekf.kernel.cov.offset_on`) every kind
 goes through one generic update of all blocks instead (cov.full_stats / full_update),
 its rows padded to three, with the rows' offset parts ho1, ho2 (zero but for the
 magnetometer): every measurement then corrects the offset through its correlations.
@@ -28,7 +28,7 @@ from esekf.kernel import cov
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
 from esekf.kernel.layout import A_MO, P_GLOBAL, P_JPL, X_B, X_Q
-from esekf.kernel.rot import compose_body, compose_world, qexp
+from esekf.kernel.rot import boxplus
 from esekf.kernel.state import state_q
 
 ROWS1 = 1
@@ -71,14 +71,8 @@ def inject(x, Pb, dx, p):
     The product of unit quaternions stays unit to rounding; the state is renormalised once
     per step (:func:`esekf.kernel.state.normalize_state`), not after every composition.
     """
-    jpl = p[P_JPL] > 0.5
     glob = p[P_GLOBAL] > 0.5
-    dq = qexp(dx[0], dx[1], dx[2])
-    q = state_q(x)
-    if glob:
-        q = compose_world(q, dq, jpl)
-    else:
-        q = compose_body(q, dq, jpl)
+    q = boxplus(state_q(x), dx, glob, p[P_JPL] > 0.5)  # dtheta = dx[0:3], in the error's frame
     for i in range(4):
         x[X_Q + i] = q[i]
     for i in range(3):
@@ -194,7 +188,7 @@ def measure(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_slot, th
     state holding the offset estimate; ho1, ho2: the offset parts of the rows h1, h2 (ROWS
     kinds; used only with the offset's states).
     """
-    if cov.has_offset(Pb):
+    if cov.offset_on(aux):
         return _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_slot,
                              threshold, timeout, dt, reopen_spec, gain, aux, ho1, ho2)  # fmt: skip
     v, s, s11, s12, s22, S, Si = _stats(Pb, kind, h1, h2, y, r)
