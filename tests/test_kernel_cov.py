@@ -35,6 +35,39 @@ def test_predict_is_the_dense_product(seed, q_tt, q_tb, q_bb):
 
 @settings(deadline=None, max_examples=40)
 @given(st.integers(0, 2**32 - 1), st.floats(1e-8, 1e-2), st.floats(-1e-4, 1e-4), st.floats(1e-10, 1e-4),
+       st.booleans())  # fmt: skip
+def test_predict_world_is_the_dense_product_and_predict_with_a_identity(seed, q_tt, q_tb, q_bb, off):
+    """The global error's predict (A = I, its products left out) against F P F^T + Q, with
+    and without the offset's states, and bit for bit what the general predict gives for A = I."""
+    rng = np.random.default_rng(seed)
+    L = rng.standard_normal((9, 9))
+    P = L @ L.T + 0.1 * np.eye(9)
+    B = 0.01 * rng.standard_normal((3, 3))
+    Z, I3 = np.zeros((3, 3)), np.eye(3)
+    F = np.block([[I3, B, Z], [Z, I3, Z], [Z, Z, I3]])
+    Q = np.block([[q_tt * I3, q_tb * B, Z], [q_tb * B.T, q_bb * I3, Z], [Z, Z, 1e-3 * I3]])
+    expect = F @ P @ F.T + Q
+    aux = np.zeros(N_AUX)
+    if off:
+        aux[A_P_TO : A_P_TO + 9] = P[:3, 6:].ravel()
+        aux[A_P_BO : A_P_BO + 9] = P[3:6, 6:].ravel()
+        aux[A_P_OO : A_P_OO + 9] = P[6:, 6:].ravel()
+        aux[A_MO_INIT] = 1.0
+    Pb = cov.load(P[:6, :6].copy(), aux)
+    got = cov.predict_world(Pb, _t(B), q_tt, q_tb, q_bb, 1e-3, off)
+    assert got == cov.predict(Pb, _t(I3), _t(B), q_tt, q_tb, q_bb, 1e-3, off)
+    out = np.zeros((6, 6))
+    cov.store(out, aux, got)
+    np.testing.assert_allclose(out, expect[:6, :6], rtol=1e-12, atol=1e-14)
+    if off:
+        for at, want in ((A_P_TO, expect[:3, 6:]), (A_P_OO, expect[6:, 6:])):
+            np.testing.assert_allclose(aux[at : at + 9].reshape(3, 3), want, rtol=1e-12, atol=1e-14)
+    else:
+        assert not np.any(aux)
+
+
+@settings(deadline=None, max_examples=40)
+@given(st.integers(0, 2**32 - 1), st.floats(1e-8, 1e-2), st.floats(-1e-4, 1e-4), st.floats(1e-10, 1e-4),
        st.floats(1e-10, 1e-2))  # fmt: skip
 def test_predict_with_offset_states_is_the_dense_product(seed, q_tt, q_tb, q_bb, q_oo):
     """F = [[A, B, 0], [0, I, 0], [0, 0, I]], the offset's blocks read from and written to aux."""

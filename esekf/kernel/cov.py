@@ -94,6 +94,20 @@ def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off):
 
 
 @kernel
+def predict_world(Pb, B, q_tt, q_tb, q_bb, q_oo, off):
+    """:func:`predict` for A = I, the global error's transition (Sola 2017 sec. 7.2.3): the
+    three products with A left out."""
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    C = m3.axpy(1.0, m3.mul(B, m3.t(Ptb)), Ptt)  # Ptt + B Pbt
+    D = m3.axpy(1.0, m3.mul(B, Pbb), Ptb)  # Ptb + B Pbb
+    Ntt = m3.add_diag(m3.add_mul_t_sym(C, D, B), q_tt)  # C + D B^T, symmetric
+    if off:
+        Pto = m3.axpy(1.0, m3.mul(B, Pbo), Pto)  # Pto + B Pbo
+        Poo = m3.add_diag(Poo, q_oo)
+    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
+
+
+@kernel
 def add_tilt_var(Pb, u, s2):
     """Ptt + s2 (I - u u^T): more uncertainty about every axis orthogonal to the unit u (the
     tilt axes when u is up)."""

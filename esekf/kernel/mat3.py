@@ -203,3 +203,16 @@ def mul_t_sym1(A, B):
     a12 = A[3] * B[6] + A[4] * B[7] + A[5] * B[8]
     a22 = A[6] * B[6] + A[7] * B[7] + A[8] * B[8]
     return (a00, a01, a02, a01, a11, a12, a02, a12, a22)
+
+
+@kernel
+def add_mul_t_sym(C, D, B):
+    """C + D B^T where the sum is known to be symmetric: the upper triangle computed, the
+    lower its mirror."""
+    a00 = C[0] + D[0] * B[0] + D[1] * B[1] + D[2] * B[2]
+    a01 = C[1] + D[0] * B[3] + D[1] * B[4] + D[2] * B[5]
+    a02 = C[2] + D[0] * B[6] + D[1] * B[7] + D[2] * B[8]
+    a11 = C[4] + D[3] * B[3] + D[4] * B[4] + D[5] * B[5]
+    a12 = C[5] + D[3] * B[6] + D[4] * B[7] + D[5] * B[8]
+    a22 = C[8] + D[6] * B[6] + D[7] * B[7] + D[8] * B[8]
+    return (a00, a01, a02, a01, a11, a12, a02, a12, a22)

@@ -85,7 +85,10 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     dq = qexp(th[0], th[1], th[2])
     q = state_q(x)
     A, B = transition(q, th, dq, dt, p)
-    Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off)
+    if p[L.P_GLOBAL] > 0.5:
+        Pb = cov.predict_world(Pb, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off)  # A = I
+    else:
+        Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off)
     q = compose_body(q, dq, jpl)
     for i in range(4):
         x[L.X_Q + i] = q[i]
