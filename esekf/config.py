@@ -66,6 +66,14 @@ class FilterConfig:
     # m/s^2, std of the (low-passed) accelerometer, linear acceleration included: about
     # 0.15 g of motion left after the low-pass (the sensor's own noise is far below it)
     acc_noise: float = 1.5
+    # s, time constant of the accelerometer noise learned from its residuals (covariance
+    # matching, esekf.kernel.adapt): the noise assumed is the larger of acc_noise and what
+    # the sensor shows; 0: acc_noise alone
+    acc_adapt_tau: float = 0.0
+    # s, how long the (low-passed) accelerometer's error stays correlated: the learned
+    # per-sample variance is scaled by the samples in this time, so that each second of
+    # data, not each sample, carries the same weight at any rate
+    acc_noise_time: float = 1.0
     # s, low-pass of the accelerometer in a gyro-integrated frame; 0: raw samples. Seconds:
     # linear accelerations of handled or driven sensors come and go within them
     acc_lp_tau: float = 1.0

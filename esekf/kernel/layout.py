@@ -67,6 +67,9 @@ AUX: tuple[tuple[str, int], ...] = (
     ("p_to", 9),  # cov(dtheta, do), row-major
     ("p_bo", 9),  # cov(db, do)
     ("p_oo", 9),  # cov(do, do)
+    # the accelerometer noise learned from its residuals (esekf.kernel.adapt)
+    ("acc_est", 1),  # estimated direction variance per component (rad^2), per sample
+    ("acc_est_n", 1),  # accelerometer updates that built it
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

@@ -7,6 +7,7 @@ import math
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
 from esekf.kernel import update as U
+from esekf.kernel.adapt import acc_variance
 from esekf.kernel.jit import kernel
 from esekf.kernel.rot import r_wb, rotmat_h
 from esekf.kernel.state import finite3, state_q, up_axis
@@ -124,11 +125,14 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     var = (s_n * s_n + dev * dev) / (g * g)
     if dev * dev > s_n * s_n:
         flags |= L.F_ACC_INFLATED
-    rec[L.R_ACC_VAR] = var
     ina = 1.0 / na
     z = (acc[0] * ina, acc[1] * ina, acc[2] * ina)
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     y1, y2, h1, h2 = gravity_model(R, p, z)
+    if p[L.P_ACC_ADAPT_TAU] > 0.0:
+        # the sensor's own noise, learned from its residuals, where it exceeds acc_noise
+        var = acc_variance(aux, Pb, p, h1, h2, y1, y2, s_n * s_n / (g * g), dt_acc) + dev * dev / (g * g)
+    rec[L.R_ACC_VAR] = var
     up = up_axis(R, p)
     # decoupled: no heading from gravity; the bias rows stay whole (tilt observes the
     # horizontal bias, and through the correlations what it can of the rest)
