@@ -63,9 +63,10 @@ class FilterConfig:
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration
-    # m/s^2, std of the (low-passed) accelerometer, linear acceleration included: about
-    # 0.15 g of motion left after the low-pass (the sensor's own noise is far below it)
-    acc_noise: float = 1.5
+    # m/s^2, std of the (low-passed) accelerometer per update (at acc_rate), linear
+    # acceleration included: about 0.08 g of motion left after the low-pass (the sensor's
+    # own noise is far below it)
+    acc_noise: float = 0.75
     # s, time constant of the accelerometer noise learned from its residuals (covariance
     # matching, esekf.kernel.adapt): the noise assumed is the larger of acc_noise and what
     # the sensor shows; 0: acc_noise alone
@@ -78,7 +79,10 @@ class FilterConfig:
     # linear accelerations of handled or driven sensors come and go within them
     acc_lp_tau: float = 1.0
     acc_lp_order: float = 2.0  # 1: one first-order stage; 2: two cascaded (critically damped)
-    acc_rate: float = 0.0  # Hz, accelerometer updates per second (low-pass fed every sample); 0: every sample
+    # Hz, accelerometer updates per second at most (the low-pass is fed every sample); 0:
+    # every sample. Consecutive low-passed samples carry nearly the same information, so a
+    # fixed update rate gives the accelerometer the same weight per second at any sample rate
+    acc_rate: float = 100.0
     acc_inflation: float = 0.1  # extra std per m/s^2 that |a| departs from gravity
     acc_gate: float = 13.8  # NIS threshold (2 dof; 13.8 = 99.9 %, 30 = 1 - 3e-7); <= 0 disables it
     acc_gate_timeout: float = 2.0  # s of continuous rejection after which samples are taken anyway
