@@ -118,6 +118,12 @@ class FilterConfig:
     mag_offset_sigma: float = 0.0
     # random walk of the offset, a fraction of the reference field's norm per sqrt(s)
     mag_offset_rw: float = 0.0
+    # how far the Earth field's direction must have turned in the body frame before the
+    # offset is learned: 1 - |its mean unit direction| over mag_ref_tau seconds (0: from
+    # the first sample). Until then the offset is held at its estimate: at a fixed
+    # attitude an offset and a heading error give the same field, and learning one from
+    # the other would turn the heading
+    mag_offset_coverage: float = 0.0
 
     # -- rest detection and zero-rate update ------------------------------------------------
     rest_gyr: float = 0.02  # rad/s, max deviation of the gyro from its low-pass at rest

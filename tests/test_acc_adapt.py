@@ -17,7 +17,6 @@ import pytest
 from scipy.stats import chi2
 
 import quatlib
-
 from esekf.config import FilterConfig
 from esekf.filter import Eskf
 from esekf.kernel import layout

@@ -162,3 +162,45 @@ def test_summary_and_rerun_show_the_offset_with_its_sigma(sim_iron):
     off = run_filter(log, FilterConfig())
     assert summarize(log, off).mag_offset is None
     assert "/mag/offset" not in {x.entity for x in build_series(log, off)}
+
+
+# -- learning only while the motion makes the offset observable (mag_offset_coverage) ------
+GATED = {**ON, "mag_offset_coverage": 0.05}
+
+
+@pytest.fixture(scope="module")
+def sim_still():
+    # rest from start to end: the attitude never changes, so the offset is not observable
+    return simulate(SimConfig(duration_s=40.0, seed=1, rest_start_s=20.0, rest_end_s=20.0,
+                              mag_hard_iron_ut=HARD_IRON))  # fmt: skip
+
+
+def test_no_rotation_no_learning(sim_still):
+    """At a fixed attitude an offset and a heading error give the same field: without the
+    gate the filter splits the residual between them (here it puts tens of uT into the
+    offset, none of it the truth); with it the offset is held at its prior estimate."""
+    assert sim_still.moving.mean() < 0.01
+    free = run_filter(sim_still.log, FilterConfig(**ON))
+    held = run_filter(sim_still.log, FilterConfig(**GATED))
+    assert np.linalg.norm(free.mag_offset[-1]) > 10.0  # the defence is needed here
+    np.testing.assert_array_equal(held.mag_offset, 0.0)
+    # not learned, and not claimed to be: its std only grew from the prior
+    assert np.all(held.mag_offset_sigma[-1] >= held.mag_offset_sigma[len(held) // 10])
+
+
+def test_with_rotation_the_gated_offset_converges_to_the_truth(sim_iron):
+    """Once the body has turned, the gated filter learns the simulator's offset: within 5 %
+    of the field's norm (45 uT) at the end, learning having started only after the first
+    motion (the simulator rests 5 s first)."""
+    r = run_filter(sim_iron.log, FilterConfig(**GATED))
+    first = np.flatnonzero(np.any(r.mag_offset != 0.0, axis=1))[0]
+    assert sim_iron.log.t_s[first] > sim_iron.config.rest_start_s
+    assert np.all(np.abs(r.mag_offset[-1] - np.array(HARD_IRON)) < 0.05 * 45.0), r.mag_offset[-1]
+
+
+def test_gate_off_is_the_ungated_filter(sim_iron):
+    """mag_offset_coverage = 0 learns from the first sample: bit for bit the filter before
+    the gate existed (its default)."""
+    a = run_filter(sim_iron.log, FilterConfig(**ON))
+    b = run_filter(sim_iron.log, FilterConfig(**ON, mag_offset_coverage=0.0))
+    np.testing.assert_array_equal(a.q_wb, b.q_wb)

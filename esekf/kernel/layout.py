@@ -70,6 +70,10 @@ AUX: tuple[tuple[str, int], ...] = (
     # the accelerometer noise learned from its residuals (esekf.kernel.adapt)
     ("acc_est", 1),  # estimated direction variance per component (rad^2), per sample
     ("acc_est_n", 1),  # accelerometer updates that built it
+    # when the hard-iron offset becomes observable (esekf.kernel.models_mag)
+    ("mo_dir", 3),  # running mean of the Earth field's direction in the body frame
+    ("mo_dir_n", 1),  # magnetometer samples that built it
+    ("mo_learn", 1),  # 1 once the motion has turned the field enough for the offset to be learned
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

@@ -102,6 +102,36 @@ def field_rows(R, p, mag, nm, mw, d, vector, offset):
 
 
 @kernel
+def _offset_observable(x, aux, p, dt_mag):
+    """Whether the offset may be learned: once the Earth field's unit direction, as the
+    attitude estimate puts it in the body frame, has turned enough that its running mean
+    (over mag_ref_tau) falls short of unit length by mag_offset_coverage. A heading error
+    moves that mean only by a constant turn about up, so the test does not depend on it.
+    Until then the offset's rows stay zero: with no correlation built, the filter is the
+    one with the offset held at its estimate, and the heading keeps the field's whole
+    information. Once observable it stays so (the correlations then carry the split)."""
+    if aux[L.A_MO_LEARN] > 0.5:
+        return True
+    need = p[L.P_MAG_OFFSET_COVERAGE]
+    if not (need > 0.0):
+        aux[L.A_MO_LEARN] = 1.0
+        return True
+    R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
+    d = aux[L.A_MREF_DIP] if aux[L.A_MREF_N] > 0.5 else 0.0
+    u = m3.mtv(R, (0.0, math.cos(d), -math.sin(d)))
+    n = aux[L.A_MO_DIR_N] + 1.0
+    aux[L.A_MO_DIR_N] = n
+    w = max(1.0 / n, min(1.0, dt_mag / p[L.P_MAG_REF_TAU]))
+    for i in range(3):
+        aux[L.A_MO_DIR + i] += w * (u[i] - aux[L.A_MO_DIR + i])
+    mean = (aux[L.A_MO_DIR], aux[L.A_MO_DIR + 1], aux[L.A_MO_DIR + 2])
+    if 1.0 - math.sqrt(m3.dot(mean, mean)) >= need:
+        aux[L.A_MO_LEARN] = 1.0
+        return True
+    return False
+
+
+@kernel
 def mag_blocks(x, Pb, aux, rec, p, mag):
     """Magnetometer update: heading only (default) or the full field direction.
 
@@ -137,6 +167,7 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
             return L.F_MAG_BAD, Pb
         Poo = Pb[5]
         slack = 3.0 * math.sqrt(max(Poo[0], Poo[4], Poo[8]) / m3.dot(mag, mag))
+        offset = _offset_observable(x, aux, p, dt_mag)
     if p[L.P_MAG_DELAY] != 0.0:
         mag = _undelay(mag, x, aux, p[L.P_MAG_DELAY])
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
