@@ -147,3 +147,20 @@ def test_step_api_matches_the_whole_log_run_with_learning():
         f.step(dt, log.gyr_b[i], log.acc_b[i], log.mag_b[i] if log.mag_new[i] else None)
         q[i] = f.q_wb
     np.testing.assert_array_equal(q, whole.q_wb)
+
+
+def _updates_per_s(r, log) -> float:
+    n = np.count_nonzero(r.flag("acc_used") | r.flag("acc_gated"))
+    return n / (log.t_s[-1] - log.t_s[0])
+
+
+@pytest.mark.parametrize(("rate_hz", "jitter_s", "expected_hz"), [
+    (1000.0, 0.0, 100.0),  # capped at acc_rate
+    (100.0, 2e-4, 100.0),  # intervals straddling 10 ms: still every sample
+    (50.0, 0.0, 50.0),  # slower than the cap: every sample
+])  # fmt: skip
+def test_accelerometer_updates_at_acc_rate(rate_hz, jitter_s, expected_hz):
+    sim = simulate(SimConfig(duration_s=20.0, rate_hz=rate_hz, stamp_jitter_s=jitter_s, seed=4))
+    r = run_filter(sim.log, FilterConfig(acc_rate=100.0, use_mag=False))
+    # the sample count over the log's span, less the initialising sample, within 2 %
+    assert abs(_updates_per_s(r, sim.log) / expected_hz - 1.0) < 0.02, _updates_per_s(r, sim.log)

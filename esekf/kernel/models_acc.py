@@ -115,9 +115,15 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     # Updates at acc_rate: consecutive low-passed samples carry nearly the same information.
     aux[L.A_ACC_T] += dt
     dt_acc = aux[L.A_ACC_T]
-    if p[L.P_ACC_RATE] > 0.0 and dt_acc * p[L.P_ACC_RATE] < 1.0:
-        return 0, Pb
-    aux[L.A_ACC_T] = 0.0
+    rate = p[L.P_ACC_RATE]
+    if rate > 0.0:
+        if dt_acc * rate < 1.0:
+            return 0, Pb
+        # the time beyond one period counts towards the next, so that jittered stamps keep
+        # the mean rate (a 100 Hz log whose intervals straddle 10 ms updates every sample)
+        aux[L.A_ACC_T] = min(dt_acc - 1.0 / rate, 1.0 / rate)
+    else:
+        aux[L.A_ACC_T] = 0.0
     na = math.sqrt(m3.dot(acc, acc))
     g = p[L.P_GRAVITY]
     dev = p[L.P_ACC_INFLATION] * (na - g)
