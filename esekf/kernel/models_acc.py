@@ -7,6 +7,7 @@ import math
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
 from esekf.kernel import update as U
+from esekf.kernel.adapt import acc_variance
 from esekf.kernel.jit import kernel
 from esekf.kernel.rot import r_wb, rotmat_h
 from esekf.kernel.state import finite3, state_q, up_axis
@@ -114,9 +115,15 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     # Updates at acc_rate: consecutive low-passed samples carry nearly the same information.
     aux[L.A_ACC_T] += dt
     dt_acc = aux[L.A_ACC_T]
-    if p[L.P_ACC_RATE] > 0.0 and dt_acc * p[L.P_ACC_RATE] < 1.0:
-        return 0, Pb
-    aux[L.A_ACC_T] = 0.0
+    rate = p[L.P_ACC_RATE]
+    if rate > 0.0:
+        if dt_acc * rate < 1.0:
+            return 0, Pb
+        # the time beyond one period counts towards the next, so that jittered stamps keep
+        # the mean rate (a 100 Hz log whose intervals straddle 10 ms updates every sample)
+        aux[L.A_ACC_T] = min(dt_acc - 1.0 / rate, 1.0 / rate)
+    else:
+        aux[L.A_ACC_T] = 0.0
     na = math.sqrt(m3.dot(acc, acc))
     g = p[L.P_GRAVITY]
     dev = p[L.P_ACC_INFLATION] * (na - g)
@@ -124,11 +131,14 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     var = (s_n * s_n + dev * dev) / (g * g)
     if dev * dev > s_n * s_n:
         flags |= L.F_ACC_INFLATED
-    rec[L.R_ACC_VAR] = var
     ina = 1.0 / na
     z = (acc[0] * ina, acc[1] * ina, acc[2] * ina)
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     y1, y2, h1, h2 = gravity_model(R, p, z)
+    if p[L.P_ACC_ADAPT_TAU] > 0.0:
+        # the sensor's own noise, learned from its residuals, where it exceeds acc_noise
+        var = acc_variance(aux, Pb, p, h1, h2, y1, y2, s_n * s_n / (g * g), dt_acc) + dev * dev / (g * g)
+    rec[L.R_ACC_VAR] = var
     up = up_axis(R, p)
     # decoupled: no heading from gravity; the bias rows stay whole (tilt observes the
     # horizontal bias, and through the correlations what it can of the rest)
