@@ -145,6 +145,11 @@ class ImuLog:
             check_units(arrays["gyr_b"], arrays["acc_b"], arrays.get("mag_b"), mag_new, t, **where)
 
         object.__setattr__(self, "t_ns", t)
+        truth = self.truth
+        same = truth is not None and truth.t_ns.shape == t.shape and truth.t_ns is not t
+        if same and np.array_equal(truth.t_ns, t):
+            # Ground truth at the IMU's own stamps (simulations, BROAD) shares them.
+            object.__setattr__(truth, "t_ns", t)
         for name, a in arrays.items():
             object.__setattr__(self, name, a)
         object.__setattr__(self, "mag_new", mag_new)
@@ -183,8 +188,11 @@ class ImuLog:
         if self.truth is None:
             raise LogError("the log has no ground truth", path=self.source)
         gt = self.truth
-        if len(gt) == len(self) and np.array_equal(gt.t_ns, self.t_ns):
-            return gt.q_rb_wxyz.copy()
+        if len(gt) == len(self) and (gt.t_ns is self.t_ns or np.array_equal(gt.t_ns, self.t_ns)):
+            # a read-only view, not a copy: a long log's scoring and plots need no second one
+            q = gt.q_rb_wxyz.view()
+            q.flags.writeable = False
+            return q
         from esekf.truth import resample_truth
 
         if max_offset_ns is None:

@@ -66,7 +66,7 @@ from esekf.errors import LogError
 from esekf.log import ImuLog
 from esekf.metrics import error_angles_deg, heading_offset
 from esekf.rerun_aid import aid_series, aid_static, aid_views
-from esekf.results import Results
+from esekf.results import FLAGS, Results
 
 __all__ = [
     "DEFAULT_URL",
@@ -92,6 +92,8 @@ ERROR_COLORS = {"total": (230, 70, 70), "heading": (170, 100, 255), "inclination
 BOX_HALF_SIZES = (0.3, 0.2, 0.06)
 FLAG_HEIGHT = 0.7  # a flag's line steps up this much from its row while the flag is set
 ANCHORS = {"estimate": (-0.6, 0.0, 0.0), "truth": (0.6, 0.0, 0.0)}
+# Samples looked at a time where a whole-log pass would need whole-log temporaries.
+BLOCK = 1 << 16
 
 # (flag series, how it is computed, colour); drawn top to bottom in this order.
 FLAG_ROWS: tuple[tuple[str, str, tuple[int, int, int]], ...] = (
@@ -233,7 +235,10 @@ def build_series(
     add("/world/estimate/sensor", dense, quatlib.wxyz_to_xyzw(q_est[dense]), "transform")
 
     q_gt = log.truth_at_samples() if log.truth is not None else None
-    valid = np.zeros(n, bool) if q_gt is None else np.all(np.isfinite(q_gt), axis=1)
+    valid = np.zeros(n, bool)
+    if q_gt is not None:
+        for i in range(0, n, BLOCK):
+            valid[i : i + BLOCK] = np.all(np.isfinite(q_gt[i : i + BLOCK]), axis=1)
     vd = dense[valid[dense]]
     if q_gt is not None and vd.size:
         add("/world/truth/sensor", vd, quatlib.wxyz_to_xyzw(q_gt[vd]), "transform")
@@ -260,16 +265,14 @@ def build_series(
     s3 = 3.0 * np.degrees(results.sigma[dense, 3:6])
     add("/bias", dense, np.hstack([b, b + s3, b - s3]))
 
-    acc_tried = results.flag("acc_used") | results.flag("acc_gated") | results.flag("acc_forced")
-    ia = _max_pooled(np.flatnonzero(acc_tried), results.acc_nis, decimate)
+    ia = _tried(results, ("acc_used", "acc_gated", "acc_forced"), results.acc_nis, decimate)
     add("/acc/innov", ia, np.degrees(results.acc_innov[ia]))
     add("/acc/nis", ia, results.acc_nis[ia])
     ends = np.array([0, n - 1])
     if results.config.acc_gate > 0:
         add("/acc/gate", ends, np.full(2, results.config.acc_gate))
     if log.has_mag and results.config.use_mag:
-        mag_tried = results.flag("mag_used") | results.flag("mag_gated") | results.flag("mag_forced")
-        im = _max_pooled(np.flatnonzero(mag_tried), results.mag_nis, decimate)
+        im = _tried(results, ("mag_used", "mag_gated", "mag_forced"), results.mag_nis, decimate)
         vector = results.config.mag_mode == "vector"
         add("/mag/innov", im, np.degrees(results.mag_innov[im] if vector else results.mag_innov[im, :1]))
         add("/mag/nis", im, results.mag_nis[im])
@@ -282,8 +285,9 @@ def build_series(
 
     aid_series(results, aids, add, _euler_zyx_deg, ends)
 
-    for name, m in flag_masks(log, results, valid).items():
-        if not m.any():
+    for _, name, _ in FLAG_ROWS:
+        m = _flag_mask(log, results, name, valid)  # one at a time: a long log's masks are big
+        if m is None or not m.any():
             continue  # a flag never set gets no row (/provenance lists them)
         level = len(FLAG_ROWS) - [k for _, k, _ in FLAG_ROWS].index(name)
         idx, on = _switches(m, decimate)
@@ -295,6 +299,22 @@ def build_series(
         mi = dense[log.mag_new[dense]]
         add("/imu/mag", mi, log.mag_b[mi])
     return out
+
+
+def _tried(results: Results, names: Sequence[str], key: np.ndarray, block: int) -> np.ndarray:
+    """The samples carrying any of the flags ``names``, max-pooled by ``key`` as
+    :func:`_max_pooled` does; whole blocks of samples at a time, which gives the same
+    samples as the whole log at once."""
+    bits = np.uint32(0)
+    for name in names:
+        bits |= np.uint32(FLAGS[name])
+    n = results.flags.shape[0]
+    step = block * max(1, BLOCK // block)
+    parts = [
+        _max_pooled(np.flatnonzero(results.flags[i : i + step] & bits) + i, key, block)
+        for i in range(0, n, step)
+    ]
+    return np.concatenate(parts) if parts else np.zeros(0, np.int64)
 
 
 def _max_pooled(idx: np.ndarray, key: np.ndarray, block: int) -> np.ndarray:
@@ -330,23 +350,30 @@ def _switches(mask: np.ndarray, block: int) -> tuple[np.ndarray, np.ndarray]:
 
 def flag_masks(log: ImuLog, results: Results, truth_valid: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-sample masks of the rows of the flags view, by key of :data:`FLAG_ROWS`."""
-    bad = np.zeros(len(results), bool)
-    for name in ("gyr_bad", "gyr_sat", "acc_bad", "mag_bad", "dt_bad"):
-        bad |= results.flag(name)
     out = {}
     for _, key, _ in FLAG_ROWS:
-        if key == "bad":
-            out[key] = bad
-        elif key == "scored":
-            if log.truth is None:
-                continue
-            if truth_valid is None:
-                truth_valid = np.all(np.isfinite(log.truth_at_samples()), axis=1)
-            valid = truth_valid
-            out[key] = valid & (log.score_mask if log.score_mask is not None else True)
-        else:
-            out[key] = results.flag(key)
+        m = _flag_mask(log, results, key, truth_valid)
+        if m is not None:
+            out[key] = m
     return out
+
+
+def _flag_mask(
+    log: ImuLog, results: Results, key: str, truth_valid: np.ndarray | None = None
+) -> np.ndarray | None:
+    """The per-sample mask of one row of the flags view (None: "scored" without ground truth)."""
+    if key == "bad":
+        bits = np.uint32(0)
+        for name in ("gyr_bad", "gyr_sat", "acc_bad", "mag_bad", "dt_bad"):
+            bits |= np.uint32(FLAGS[name])
+        return (results.flags & bits) != 0
+    if key == "scored":
+        if log.truth is None:
+            return None
+        if truth_valid is None:
+            truth_valid = np.all(np.isfinite(log.truth_at_samples()), axis=1)
+        return truth_valid & (log.score_mask if log.score_mask is not None else True)
+    return results.flag(key)
 
 
 def _static(
@@ -484,10 +511,12 @@ def send_series(
             break
 
 
-def _bias_range(results: Results) -> tuple[float, float]:
-    """A y range (deg/s) for the bias and its band once the initial uncertainty has settled."""
+def _bias_range(results: Results, decimate: int = 1) -> tuple[float, float]:
+    """A y range (deg/s) for the bias and its band once the initial uncertainty has settled,
+    from the samples the view draws (every ``decimate``-th)."""
     n = len(results)
-    settled = slice(n // 10, n) if n >= 20 else slice(0, n)
+    first = -(-(n // 10) // decimate) * decimate  # the first drawn sample of the last 90 %
+    settled = slice(first, n, decimate) if n >= 20 else slice(0, n, decimate)
     b = np.degrees(results.bias[settled])
     s3 = 3.0 * np.degrees(results.sigma[settled, 3:6])
     lo, hi = float(np.percentile(b - s3, 0.5)), float(np.percentile(b + s3, 99.5))
@@ -499,9 +528,10 @@ def _has_offset(results: Results) -> bool:
     return results.config.mag_offset_sigma > 0 and results.mag_offset is not None
 
 
-def build_blueprint(log: ImuLog, results: Results) -> rrb.Blueprint:
+def build_blueprint(log: ImuLog, results: Results, *, decimate: int = 1) -> rrb.Blueprint:
     """One screen: the 3D attitude, the errors and the flags on the left, the filter's insides
-    (attitude angles, bias, NIS, innovations, raw sensors) on the right."""
+    (attitude angles, bias, NIS, innovations, raw sensors) on the right. ``decimate``: as
+    for :func:`build_series` (the bias view's range is that of the samples it draws)."""
     cfg = results.config
     has_truth = log.truth is not None
     has_mag = log.has_mag and cfg.use_mag
@@ -586,7 +616,7 @@ def build_blueprint(log: ImuLog, results: Results) -> rrb.Blueprint:
         raw.append(ts("/mag/offset", "magnetometer offset ±3σ (µT)"))
     right = rrb.Vertical(
         rrb.Horizontal(*attitude),
-        ts("/bias", "gyro bias ±3σ (deg/s)", y_range=_bias_range(results)),
+        ts("/bias", "gyro bias ±3σ (deg/s)", y_range=_bias_range(results, decimate)),
         rrb.Horizontal(*nis),
         rrb.Horizontal(*innov),
         rrb.Horizontal(*raw),

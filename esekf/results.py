@@ -10,7 +10,7 @@ from esekf.aid import AidResults
 from esekf.config import FilterConfig
 from esekf.kernel import layout
 
-__all__ = ["FLAGS", "Results"]
+__all__ = ["FLAGS", "Records", "Results"]
 
 # name -> bit value, for users and sinks (CSV, Rerun)
 FLAGS: dict[str, int] = {name: bit for bit, name in layout.FLAG_NAMES.items()}
@@ -77,13 +77,61 @@ class Results:
         return len(self) / self.elapsed_s if self.elapsed_s > 0 else float("nan")
 
 
+class Records:
+    """The kernel's per-sample record rows (layout.RECORD) as the Results fields they become.
+
+    The kernel writes whole rows into a scratch block; :meth:`store` takes a block's rows
+    apart into one array per field (the variances made sigmas on the way), so a run holds
+    the fields it returns and never the (N, N_REC) rows as well. Without the offset's
+    states (``offset`` False) the kernel writes zeros there: the offset and its sigma are
+    then one read-only row of zeros broadcast to (N, 3), which holds no memory.
+    """
+
+    def __init__(self, n: int, *, offset: bool) -> None:
+        self.n = n
+        self.offset = offset
+        self.acc_innov = np.empty((n, 2))
+        self.acc_nis = np.empty(n)
+        self.acc_sigma = np.empty(n)
+        self.mag_innov = np.empty((n, 2))
+        self.mag_nis = np.empty(n)
+        self.mag_norm_dev = np.empty(n)
+        self.mag_dip_dev = np.empty(n)
+        if offset:
+            self.mag_offset = np.empty((n, 3))
+            self.mag_offset_sigma = np.empty((n, 3))
+        else:
+            self.mag_offset = self.mag_offset_sigma = np.broadcast_to(np.zeros(3), (n, 3))
+
+    @classmethod
+    def for_params(cls, n: int, p: np.ndarray) -> Records:
+        """Records for a run with the kernel's parameter vector ``p`` (the offset's columns
+        where the kernel fills them)."""
+        return cls(n, offset=bool(p[layout.P_MAG_OFFSET_SIGMA] > 0.0))
+
+    def store(self, i0: int, rows: np.ndarray) -> None:
+        """The kernel's rows of samples i0, i0 + 1, ... (shape (m, N_REC))."""
+        i1 = i0 + rows.shape[0]
+        self.acc_innov[i0:i1] = rows[:, layout.R_ACC_INNOV : layout.R_ACC_INNOV + 2]
+        self.acc_nis[i0:i1] = rows[:, layout.R_ACC_NIS]
+        np.sqrt(rows[:, layout.R_ACC_VAR], out=self.acc_sigma[i0:i1])
+        self.mag_innov[i0:i1] = rows[:, layout.R_MAG_INNOV : layout.R_MAG_INNOV + 2]
+        self.mag_nis[i0:i1] = rows[:, layout.R_MAG_NIS]
+        self.mag_norm_dev[i0:i1] = rows[:, layout.R_MAG_NORM_DEV]
+        self.mag_dip_dev[i0:i1] = rows[:, layout.R_MAG_DIP_DEV]
+        if self.offset:
+            self.mag_offset[i0:i1] = rows[:, layout.R_MAG_OFFSET : layout.R_MAG_OFFSET + 3]
+            v = rows[:, layout.R_MAG_OFFSET_VAR : layout.R_MAG_OFFSET_VAR + 3]
+            np.sqrt(v, out=self.mag_offset_sigma[i0:i1])
+
+
 def from_kernel(
     t_ns: np.ndarray,
     q_state: np.ndarray,
     bias: np.ndarray,
     var: np.ndarray,
     flags: np.ndarray,
-    recs: np.ndarray,
+    records: Records,
     config: FilterConfig,
     final_P: np.ndarray,
     *,
@@ -93,7 +141,7 @@ def from_kernel(
     aids: tuple[AidResults, ...] = (),
 ) -> Results:
     """Results from the kernel's per-sample arrays: q in the configured convention (made
-    Hamilton q_wb here), the variances (made sigmas) and the record rows (see layout).
+    Hamilton q_wb here), the variances (made sigmas) and the records (see :class:`Records`).
 
     The arrays are handed over, not copied: ``var`` becomes the sigmas in place, so that a
     long log holds one (N, 6) array of them, not two."""
@@ -101,25 +149,26 @@ def from_kernel(
     # (quatlib.conventions.jpl_bw_to_hamilton_wb, which would validate and copy them): the
     # kernel's unit quaternions are taken as they are, in either convention.
     q = q_state
+    r = records
     return Results(
         t_ns=t_ns,
         q_wb=q,
         bias=bias,
         sigma=np.sqrt(var, out=var),
         flags=flags,
-        acc_innov=recs[:, layout.R_ACC_INNOV : layout.R_ACC_INNOV + 2],
-        acc_nis=recs[:, layout.R_ACC_NIS],
-        acc_sigma=np.sqrt(recs[:, layout.R_ACC_VAR]),
-        mag_innov=recs[:, layout.R_MAG_INNOV : layout.R_MAG_INNOV + 2],
-        mag_nis=recs[:, layout.R_MAG_NIS],
-        mag_norm_dev=recs[:, layout.R_MAG_NORM_DEV],
-        mag_dip_dev=recs[:, layout.R_MAG_DIP_DEV],
+        acc_innov=r.acc_innov,
+        acc_nis=r.acc_nis,
+        acc_sigma=r.acc_sigma,
+        mag_innov=r.mag_innov,
+        mag_nis=r.mag_nis,
+        mag_norm_dev=r.mag_norm_dev,
+        mag_dip_dev=r.mag_dip_dev,
         config=config,
         final_P=final_P,
         cov=cov,
         elapsed_s=elapsed_s,
         meta=meta or {},
         aids=aids,
-        mag_offset=recs[:, layout.R_MAG_OFFSET : layout.R_MAG_OFFSET + 3],
-        mag_offset_sigma=np.sqrt(recs[:, layout.R_MAG_OFFSET_VAR : layout.R_MAG_OFFSET_VAR + 3]),
+        mag_offset=r.mag_offset,
+        mag_offset_sigma=r.mag_offset_sigma,
     )

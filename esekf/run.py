@@ -12,7 +12,7 @@ from esekf.aid import AidArrays, AidResults
 from esekf.config import FilterConfig
 from esekf.kernel import layout
 from esekf.log import ImuLog
-from esekf.results import Results, from_kernel
+from esekf.results import Records, Results, from_kernel
 
 __all__ = ["run_arrays", "run_batch", "run_filter"]
 
@@ -151,7 +151,10 @@ def run_arrays(
     q = np.empty((n, 4))
     b = np.empty((n, 3))
     var = np.empty((n, layout.N_ERR))
-    recs = np.empty((n, layout.N_REC))
+    # The record rows go through a chunk's scratch into their fields (see Records).
+    step = max(1, min(n, CHUNK))
+    recs = np.empty((step, layout.N_REC))
+    records = Records.for_params(n, p)
     flags = np.empty(n, dtype=np.uint32)
     ne = layout.N_ERR
     cov = np.empty((n, ne, ne)) if store_cov else np.empty((0, ne, ne))
@@ -161,15 +164,15 @@ def run_arrays(
     run_log(dt[:0], g[:0], a[:0], m[:0], mn[:0], p, x, P, aux, rec, q[:0], b[:0], var[:0], recs[:0],
             flags[:0], cov[:0], *ad.chunk(0, 0, aid_st, ad.out))  # fmt: skip
     start = time.perf_counter()
-    step = n if progress is None else CHUNK
     for i0 in range(0, n, step):
         i1 = min(n, i0 + step)
         mm, mmn = (m, mn) if m.shape[0] == 0 else (m[i0:i1], mn[i0:i1])
         run_log(
             dt[i0:i1], g[i0:i1], a[i0:i1], mm, mmn, p, x, P, aux, rec, q[i0:i1], b[i0:i1],
-            var[i0:i1], recs[i0:i1], flags[i0:i1], cov[i0:i1] if store_cov else cov,
+            var[i0:i1], recs[: i1 - i0], flags[i0:i1], cov[i0:i1] if store_cov else cov,
             *ad.chunk(i0, i1, aid_st, ad.out),
         )  # fmt: skip
+        records.store(i0, recs[: i1 - i0])
         if progress is not None:
             progress(i1, n)
     return from_kernel(
@@ -178,7 +181,7 @@ def run_arrays(
         b,
         var,
         flags,
-        recs,
+        records,
         config,
         P.copy(),
         cov=cov if store_cov else None,

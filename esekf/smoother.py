@@ -62,7 +62,7 @@ from esekf.kernel import layout
 from esekf.kernel.jit import compiled
 from esekf.kernel.rot import boxminus, boxplus, difference, qmul_h, qnormalize, rotmat_h
 from esekf.log import ImuLog
-from esekf.results import Results, from_kernel
+from esekf.results import Records, Results, from_kernel
 
 __all__ = ["smooth"]
 
@@ -381,9 +381,12 @@ def smooth(
     P_post, x_prior = np.empty((rows, 6, 6)), np.empty((rows, 7))
     P_prior, F = np.empty((rows, 6, 6)), np.empty((rows, 6, 6))
     q_out, b_out, var = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 6))
-    recs = np.empty((n, layout.N_REC))
+    records = Records.for_params(n, p)
     flags = np.empty(n, dtype=np.uint32)
     starts = list(range(0, n, segment))
+
+    # the segment's record rows, taken into their fields (see Records) after the forward sweep
+    recs_tmp, flags_tmp = np.empty((rows, layout.N_REC)), np.empty(rows, dtype=np.uint32)
 
     start = time.perf_counter()
     state = new_state(p)
@@ -391,10 +394,10 @@ def smooth(
     for a in starts:
         e = min(n, a + segment)
         checkpoints.append(tuple(s.copy() for s in state))
-        forward(a, e, state, qf, bf, recs[a:e], flags[a:e])
+        forward(a, e, state, qf, bf, recs_tmp[: e - a], flags[a:e])
+        records.store(a, recs_tmp[: e - a])
         report(e, 2 * n)
 
-    recs_tmp, flags_tmp = np.empty((rows, layout.N_REC)), np.empty(rows, dtype=np.uint32)
     if rts:
         q_r, b_r, P_r = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 6, 6))
     if fused:
@@ -479,7 +482,7 @@ def smooth(
         b_out,
         var,
         flags,
-        recs,
+        records,
         config,
         final_P,
         elapsed_s=time.perf_counter() - start,

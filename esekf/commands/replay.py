@@ -225,7 +225,6 @@ def run(args: argparse.Namespace) -> int:
 
     if mode != "none":
         provenance = _provenance_md(args, log, results, summary)
-        bp = ro.build_blueprint(log, results)
         rrd = (Path(target) if target else _default_rrd(log.name)) if mode == "save" else None
         if rrd is not None and not target:
             refuse_overwriting([*outputs, ("--rerun save", rrd)], [log_path, args.config])
@@ -235,6 +234,7 @@ def run(args: argparse.Namespace) -> int:
                 f"Rerun: dense series keep every {decimate}th sample ({len(log)} samples; "
                 "--decimate 1 keeps all)"
             )
+        bp = ro.build_blueprint(log, results, decimate=decimate)
         # A saved recording goes to a temporary file, renamed once it is flushed and closed.
         with atomic_output(rrd) if rrd is not None else contextlib.nullcontext(target) as sink:
             rec = ro.open_recording(mode, None if sink is None else str(sink), bp)
@@ -315,11 +315,11 @@ def _write_estimates(path: Path, log, results, toml: str, *, foxglove: bool = Fa
             "sigma_b_x": results.sigma[:, 3],
             "sigma_b_y": results.sigma[:, 4],
             "sigma_b_z": results.sigma[:, 5],
-            "flags": results.flags.astype(np.int64),
+            "flags": results.flags,
             "acc_nis": results.acc_nis,
             "mag_nis": results.mag_nis,
         }
-        write_estimates_csv(path, results.t_ns * 1e-9, results.q_wb, cols, _csv_sidecar(toml))
+        write_estimates_csv(path, results.t_ns, results.q_wb, cols, _csv_sidecar(toml), t_scale=1e-9)
         return
     from esekf.writers.mcap_writer import write_estimates_mcap
 

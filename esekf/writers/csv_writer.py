@@ -41,10 +41,15 @@ def write_estimates_csv(
     q_wb_wxyz: np.ndarray,
     columns: dict[str, np.ndarray] | None = None,
     config_toml: str | None = None,
+    *,
+    t_scale: float = 1.0,
 ) -> Path:
-    """Write estimates to ``path`` (layout in the module docstring); returns the path."""
+    """Write estimates to ``path`` (layout in the module docstring); returns the path.
+
+    The time column is ``t_s * t_scale`` (seconds): with integer nanosecond stamps and
+    ``t_scale=1e-9``, a block of rows at a time, the same numbers as converting them whole."""
     path = Path(path)
-    t = np.asarray(t_s, dtype=np.float64)
+    t = np.asarray(t_s) if t_scale != 1.0 else np.asarray(t_s, dtype=np.float64)
     q = np.asarray(q_wb_wxyz, dtype=np.float64)
     if t.ndim != 1:
         raise ValueError(f"t_s must be 1-D, got shape {t.shape}")
@@ -86,6 +91,8 @@ def write_estimates_csv(
                 rows = block[: min(_CHUNK_ROWS, n - start)]
                 for j, a in enumerate(arrays):
                     rows[:, j] = a[start : start + rows.shape[0]]
+                if t_scale != 1.0:
+                    rows[:, 0] *= t_scale
                 f.write((row_fmt * rows.shape[0]) % tuple(rows.ravel().tolist()))
         if config_toml is not None:
             text = config_toml if config_toml.endswith("\n") else config_toml + "\n"
