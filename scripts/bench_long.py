@@ -4,12 +4,15 @@ Simulates a recording of --hours hours at --rate Hz (esekf.simulate, with ground
 written once as a ROS 2 MCAP in --dir, in pieces of an hour so that making it stays small),
 then runs each command on it in a fresh process and reports its peak resident memory (the
 child's own ru_maxrss from wait4, which includes the interpreter, numba and the libraries),
-its wall-clock seconds, and the output's size, each also per hour of log:
+its wall-clock and CPU seconds (user + system, from the same wait4; on a shared machine the
+wall clock depends on the load, the CPU seconds much less), and the output's size, each
+also per hour of log:
 
 - ``info``; ``convert`` to a new MCAP; ``replay`` into an .rrd, into a CSV (``--rerun
   none``), and ``replay --smooth`` (``--rerun none``).
 
     python scripts/bench_long.py [--hours 1] [--rate 285] [--dir /tmp/esekf-long] [--keep]
+    python scripts/bench_long.py --hours 10   # 1e7 samples: 1.8 GB of MCAP, about 3 GB to make
 
 The compiled filter is loaded once before the timed runs, so no command pays for numba's
 compilation.
@@ -75,8 +78,9 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
 
 
-def run(args: list[str], cwd: Path) -> tuple[float, float, int, str]:
-    """One command in a fresh process: (seconds, peak MB, exit code, stderr's last line)."""
+def run(args: list[str], cwd: Path) -> tuple[float, float, float, int, str]:
+    """One command in a fresh process: (wall seconds, CPU seconds, peak MB, exit code,
+    stderr's last line)."""
     start = time.perf_counter()
     p = subprocess.Popen(
         [sys.executable, "-m", "esekf", *args], cwd=cwd, env=_env(),
@@ -87,7 +91,8 @@ def run(args: list[str], cwd: Path) -> tuple[float, float, int, str]:
     seconds = time.perf_counter() - start
     p.returncode = os.waitstatus_to_exitcode(status)
     lines = err.strip().splitlines()
-    return seconds, usage.ru_maxrss / 1024.0, p.returncode, lines[-1] if lines else ""
+    cpu = usage.ru_utime + usage.ru_stime
+    return seconds, cpu, usage.ru_maxrss / 1024.0, p.returncode, lines[-1] if lines else ""
 
 
 def main() -> int:
@@ -124,17 +129,18 @@ def main() -> int:
     h = a.hours
     print(f"{log.name}: {log.stat().st_size / 1e6:.0f} MB, {h:g} h at {a.rate:g} Hz "
           f"({round(h * 3600 * a.rate)} samples)\n")
-    print("| command | seconds | s per hour | peak MB | output MB | output MB per hour |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print("| command | wall s | CPU s | CPU s per hour | peak MB | output MB | output MB per hour |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     worst = 0
     for name, args, out in commands:
         if out is not None and out.exists():
             out.unlink()
-        s, mb, rc, last = run(args, a.dir)
+        s, cpu, mb, rc, last = run(args, a.dir)
         size = out.stat().st_size / 1e6 if out is not None and out.exists() else float("nan")
         size_txt = "" if out is None else f"{size:.1f}"
         per_h = "" if out is None else f"{size / h:.1f}"
-        print(f"| {name} | {s:.1f} | {s / h:.1f} | {mb:.0f} | {size_txt} | {per_h} |", flush=True)
+        row = f"| {name} | {s:.1f} | {cpu:.1f} | {cpu / h:.1f} | {mb:.0f} | {size_txt} | {per_h} |"
+        print(row, flush=True)
         if rc != 0:
             print(f"  exit {rc}: {last}", file=sys.stderr)
             worst = max(worst, 1)

@@ -122,3 +122,115 @@ def test_writing_estimates_as_csv_needs_no_copy_of_the_columns(tmp_path: Path, m
     given = (inputs[LONG] - inputs[SHORT]) / (LONG - SHORT)
     print(f"csv: {slope:.0f} B per row, the columns hold {given:.0f}")
     assert slope <= 0.25 * given, f"writing peaks at {slope:.0f} B per row, the columns hold {given:.0f}"
+
+
+# -- what a replay holds after reading ---------------------------------------------------------
+# The bytes per sample each field of Results must hold (float64 unless said): the attitude (4),
+# bias (3), sigmas (6), flags (uint32), the accelerometer's innovation (2), NIS and sigma, the
+# magnetometer's innovation (2), NIS, norm and dip deviations; the offset and its sigma (3 + 3)
+# only with the offset's states.
+RESULTS_BYTES = 8 * (4 + 3 + 6) + 4 + 8 * (2 + 1 + 1) + 8 * (2 + 1 + 1 + 1)
+OFFSET_BYTES = 8 * (3 + 3)
+
+
+def _slope(peaks: dict[int, int]) -> float:
+    return (peaks[LONG] - peaks[SHORT]) / (LONG - SHORT)
+
+
+@pytest.mark.parametrize("offset", [False, True], ids=["no-offset-states", "offset-states"])
+def test_a_run_holds_its_results_and_the_time_steps_only(logs, offset, monkeypatch) -> None:
+    from esekf import run
+    from esekf.config import FilterConfig
+    from esekf.run import run_filter
+
+    monkeypatch.setattr(run, "CHUNK", WINDOW)  # the record rows' scratch: a constant
+    config = FilterConfig(mag_offset_sigma=0.5 if offset else 0.0)
+    run_filter(logs[SHORT][0].slice(0, 100), config)  # the compiled loop, loaded
+    peaks = {}
+    for n, (log, _) in logs.items():
+        peaks[n], res = _peak(lambda log=log: run_filter(log, config))
+        assert len(res) == n
+    must = RESULTS_BYTES + (OFFSET_BYTES if offset else 0) + 8  # + the time steps, float64
+    print(f"run: {_slope(peaks):.0f} B per sample, the results need {must - 8}")
+    assert _slope(peaks) <= must + 4, f"a run peaks at {_slope(peaks):.0f} B per sample, {must} needed"
+
+
+def test_ground_truth_at_the_imu_stamps_is_not_copied(logs) -> None:
+    log = logs[SHORT][0]
+    assert log.truth is not None and log.truth.t_ns is log.t_ns  # one array of stamps
+    q = log.truth_at_samples()
+    assert np.shares_memory(q, log.truth.q_rb_wxyz) and np.array_equal(q, log.truth.q_rb_wxyz)
+    with pytest.raises(ValueError):  # a view the caller cannot spoil the log through
+        q[0, 0] = 2.0
+
+
+def test_replay_writes_its_csv_without_whole_log_temporaries(logs, tmp_path: Path, monkeypatch) -> None:
+    from esekf.commands.replay import _write_estimates
+    from esekf.run import run_filter
+
+    monkeypatch.setattr(csv_writer, "_CHUNK_ROWS", WINDOW)
+    peaks = {}
+    for n, (log, _) in logs.items():
+        res = run_filter(log)
+        out = tmp_path / f"r{n}.csv"
+        peaks[n], _ = _peak(lambda log=log, res=res, out=out: _write_estimates(out, log, res, "x = 1\n"))
+        back = csv_writer.read_estimates_csv(out)
+        assert np.array_equal(back["t_s"], res.t_ns * 1e-9) and np.array_equal(back["flags"], res.flags)
+    print(f"replay csv: {_slope(peaks):.1f} B per sample")
+    assert _slope(peaks) <= 2.0, f"writing the CSV holds {_slope(peaks):.1f} B per sample"
+
+
+def test_csv_seconds_from_nanoseconds_are_the_whole_log_conversion(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(csv_writer, "_CHUNK_ROWS", 7)
+    t_ns = np.cumsum(np.random.default_rng(3).integers(1, 10**9, 50)) + 1_700_000_000 * 10**9
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (50, 1))
+    a = csv_writer.write_estimates_csv(tmp_path / "a.csv", t_ns * 1e-9, q)
+    b = csv_writer.write_estimates_csv(tmp_path / "b.csv", t_ns, q, t_scale=1e-9)
+    assert a.read_bytes() == b.read_bytes()
+
+
+def _series_bytes(series) -> int:
+    return sum(s.t_ns.nbytes + s.values.nbytes for s in series)
+
+
+def test_rerun_series_hold_what_they_send_and_a_mask(logs, monkeypatch) -> None:
+    ro = pytest.importorskip("esekf.rerun_out")
+    from esekf.run import run_filter
+
+    monkeypatch.setattr(ro, "BLOCK", WINDOW)
+    k = 16
+    peaks, sent = {}, {}
+    for n, (log, _) in logs.items():
+        res = run_filter(log)
+        peaks[n], series = _peak(lambda log=log, res=res: ro.build_series(log, res, decimate=k))
+        sent[n] = _series_bytes(series)
+        bp_peak, _ = _peak(lambda log=log, res=res: ro.build_blueprint(log, res, decimate=k))
+        peaks[-n] = bp_peak
+    kept = _slope(sent)
+    # Beyond what it sends: while the drawn rows are computed (Euler and error angles), at
+    # most one more copy of them; per sample of the log, one mask (bool) and one flag word
+    # (uint32) at a time, and the ground truth's validity (bool).
+    print(f"series: {_slope(peaks):.1f} B per sample, sending {kept:.1f}")
+    got = _slope(peaks)
+    assert got <= 2 * kept + 6 + 2, f"the series peak at {got:.1f} B per sample, send {kept:.1f}"
+    bp = (peaks[-LONG] - peaks[-SHORT]) / (LONG - SHORT)
+    # the bias view's range: the drawn samples' bias and band, a few (n / k, 3) arrays
+    assert bp <= 6 * 24 / k + 2, f"the blueprint peaks at {bp:.1f} B per sample"
+
+
+@pytest.mark.parametrize("k", [1, 3, 16, 1000])
+def test_thinned_events_are_those_of_the_whole_log_at_once(logs, k, monkeypatch) -> None:
+    ro = pytest.importorskip("esekf.rerun_out")
+    from esekf.run import run_filter
+
+    monkeypatch.setattr(ro, "BLOCK", 100)
+    log = logs[SHORT][0]
+    res = run_filter(log)
+    for names, key in ((("acc_used", "acc_gated", "acc_forced"), res.acc_nis),
+                       (("mag_used", "mag_gated", "mag_forced"), res.mag_nis)):  # fmt: skip
+        whole = np.zeros(len(res), bool)
+        for name in names:
+            whole |= res.flag(name)
+        want = ro._max_pooled(np.flatnonzero(whole), key, k)
+        got = ro._tried(res, names, key, k)
+        assert want.size > 0 and np.array_equal(got, want)
