@@ -197,15 +197,13 @@ def test_rerun_series_hold_what_they_send_and_a_mask(logs, monkeypatch) -> None:
     ro = pytest.importorskip("esekf.rerun_out")
     from esekf.run import run_filter
 
-    monkeypatch.setattr(ro, "BLOCK", WINDOW)
+    monkeypatch.setattr(ro, "BLOCK", WINDOW, raising=False)
     k = 16
     peaks, sent = {}, {}
     for n, (log, _) in logs.items():
         res = run_filter(log)
         peaks[n], series = _peak(lambda log=log, res=res: ro.build_series(log, res, decimate=k))
         sent[n] = _series_bytes(series)
-        bp_peak, _ = _peak(lambda log=log, res=res: ro.build_blueprint(log, res, decimate=k))
-        peaks[-n] = bp_peak
     kept = _slope(sent)
     # Beyond what it sends: while the drawn rows are computed (Euler and error angles), at
     # most one more copy of them; per sample of the log, one mask (bool) and one flag word
@@ -213,9 +211,19 @@ def test_rerun_series_hold_what_they_send_and_a_mask(logs, monkeypatch) -> None:
     print(f"series: {_slope(peaks):.1f} B per sample, sending {kept:.1f}")
     got = _slope(peaks)
     assert got <= 2 * kept + 6 + 2, f"the series peak at {got:.1f} B per sample, send {kept:.1f}"
-    bp = (peaks[-LONG] - peaks[-SHORT]) / (LONG - SHORT)
+
+
+def test_the_blueprint_looks_at_the_drawn_samples_only(logs) -> None:
+    ro = pytest.importorskip("esekf.rerun_out")
+    from esekf.run import run_filter
+
+    k = 16
+    peaks = {}
+    for n, (log, _) in logs.items():
+        res = run_filter(log)
+        peaks[n], _ = _peak(lambda log=log, res=res: ro.build_blueprint(log, res, decimate=k))
     # the bias view's range: the drawn samples' bias and band, a few (n / k, 3) arrays
-    assert bp <= 6 * 24 / k + 2, f"the blueprint peaks at {bp:.1f} B per sample"
+    assert _slope(peaks) <= 6 * 24 / k + 2, f"the blueprint peaks at {_slope(peaks):.1f} B per sample"
 
 
 @pytest.mark.parametrize("k", [1, 3, 16, 1000])
