@@ -13,6 +13,7 @@ import re
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -69,8 +70,11 @@ def test_editing_an_inlined_file_recompiles_with_a_warm_cache(tmp_path):
         "pw * qx + px * qw + py * qz - pz * qy,",
         "pw * qx + px * qw - py * qz + pz * qy,",
     )
-    after_warm = _final_attitude(tree, warm)
-    after_fresh = _final_attitude(tree, tmp_path / "fresh")
+    # the two compilations run side by side: each is a minute of one CPU
+    with ThreadPoolExecutor(2) as pool:
+        warm_run = pool.submit(_final_attitude, tree, warm)
+        fresh_run = pool.submit(_final_attitude, tree, tmp_path / "fresh")
+        after_warm, after_fresh = warm_run.result(), fresh_run.result()
     assert after_warm == after_fresh  # the same compiled code: bit-identical
     assert after_warm != before
 

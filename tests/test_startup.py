@@ -122,7 +122,7 @@ def test_a_first_run_says_it_compiles_before_it_does_and_compiles_the_same_filte
 
 # -- the program's exit ---------------------------------------------------------------------------
 EXIT_PROBE = """
-import atexit, sys, threading, time
+import atexit, sys, threading
 from esekf.cli import entry
 
 class Teardown:
@@ -132,7 +132,9 @@ class Teardown:
 probe = Teardown()
 atexit.register(lambda: sys.stdout.write("[exit handler ran]"))  # buffered: no newline
 if sys.argv[1] == "thread":
-    threading.Thread(target=time.sleep, args=(0.3,)).start()
+    # alive until the ordinary exit begins (the interpreter's shutdown lets the main thread
+    # go first, then joins the others), however long the command takes
+    threading.Thread(target=threading.main_thread().join).start()
 elif sys.argv[1] == "rerun":
     import rerun
 sys.argv = ["esekf", *sys.argv[2:]]
