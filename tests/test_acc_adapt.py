@@ -15,6 +15,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from step_api import step_attitudes
 
 import quatlib
 from esekf.config import FilterConfig
@@ -139,14 +140,7 @@ def test_step_api_matches_the_whole_log_run_with_learning():
     sim = simulate(sc)
     cfg = replace(FilterConfig(), acc_adapt_tau=TAU)
     whole = run_filter(sim.log, cfg)
-    f = Eskf(cfg)
-    log = sim.log
-    q = np.empty((len(log), 4))
-    for i in range(len(log)):
-        dt = (log.t_ns[i] - log.t_ns[i - 1]) * 1e-9 if i else 0.0
-        f.step(dt, log.gyr_b[i], log.acc_b[i], log.mag_b[i] if log.mag_new[i] else None)
-        q[i] = f.q_wb
-    np.testing.assert_array_equal(q, whole.q_wb)
+    np.testing.assert_array_equal(step_attitudes(sim.log, cfg), whole.q_wb)
 
 
 def _updates_per_s(r, log) -> float:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from step_api import step_attitudes
 
 from esekf.config import FilterConfig
 from esekf.kernel import layout as L
@@ -84,18 +85,10 @@ def test_off_records_nothing_and_ignores_the_random_walk(sim_iron):
 
 
 def test_step_api_gives_the_whole_log_run_with_offset_states(sim_iron):
-    from esekf.filter import Eskf
-
     log = sim_iron.log.slice(0, 4000)
     cfg = FilterConfig(**ON)
     whole = run_filter(log, cfg)
-    f = Eskf(cfg)
-    q = np.empty((len(log), 4))
-    for i in range(len(log)):
-        dt = (log.t_ns[i] - log.t_ns[i - 1]) * 1e-9 if i else 0.0
-        f.step(dt, log.gyr_b[i], log.acc_b[i], log.mag_b[i] if log.mag_new[i] else None)
-        q[i] = f.q_wb
-    np.testing.assert_array_equal(q, whole.q_wb)
+    np.testing.assert_array_equal(step_attitudes(log, cfg), whole.q_wb)
     assert np.any(whole.mag_offset[-1] != 0.0)
 
 
