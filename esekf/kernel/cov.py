@@ -322,24 +322,22 @@ def guard(Pb, var_max_theta, var_max_bias, off, var_offset):
     if (st[0] == 1.0 and st[1] == 1.0 and st[2] == 1.0 and sb[0] == 1.0 and sb[1] == 1.0 and sb[2] == 1.0
             and so[0] == 1.0 and so[1] == 1.0 and so[2] == 1.0):  # fmt: skip
         return False, Pb
-    Ntt = _scale_block(Ptt, st, st)
+    Ntt = _rebuilt_diagonal(_scale_block(Ptt, st, st), st, var_max_theta)
     Ntb = _scale_block(Ptb, st, sb)
-    Nbb = _scale_block(Pbb, sb, sb)
-    # destroyed rows: the cap on the diagonal
-    Ntt = (Ntt[0] if st[0] > 0.0 else var_max_theta, Ntt[1], Ntt[2],
-           Ntt[3], Ntt[4] if st[1] > 0.0 else var_max_theta, Ntt[5],
-           Ntt[6], Ntt[7], Ntt[8] if st[2] > 0.0 else var_max_theta)
-    Nbb = (Nbb[0] if sb[0] > 0.0 else var_max_bias, Nbb[1], Nbb[2],
-           Nbb[3], Nbb[4] if sb[1] > 0.0 else var_max_bias, Nbb[5],
-           Nbb[6], Nbb[7], Nbb[8] if sb[2] > 0.0 else var_max_bias)
+    Nbb = _rebuilt_diagonal(_scale_block(Pbb, sb, sb), sb, var_max_bias)
     if off:
         Pto = _scale_block(Pto, st, so)
         Pbo = _scale_block(Pbo, sb, so)
-        Poo = _scale_block(Poo, so, so)
-        Poo = (Poo[0] if so[0] > 0.0 else var_offset, Poo[1], Poo[2],
-               Poo[3], Poo[4] if so[1] > 0.0 else var_offset, Poo[5],
-               Poo[6], Poo[7], Poo[8] if so[2] > 0.0 else var_offset)
+        Poo = _rebuilt_diagonal(_scale_block(Poo, so, so), so, var_offset)
     return True, (Ntt, Ntb, Nbb, Pto, Pbo, Poo)
+
+
+@kernel
+def _rebuilt_diagonal(B, s, var):
+    """A diagonal block whose destroyed rows (scale 0) get ``var`` on the diagonal."""
+    return (B[0] if s[0] > 0.0 else var, B[1], B[2],
+            B[3], B[4] if s[1] > 0.0 else var, B[5],
+            B[6], B[7], B[8] if s[2] > 0.0 else var)  # fmt: skip
 
 
 @kernel
