@@ -60,6 +60,15 @@ class FilterConfig:
     # with the rate (scale factor, axis misalignment, timing): fast turns lose certainty.
     # Stamp jitter of std j seconds alone adds j * sqrt(rate_hz) (0.1 ms at 100 Hz: 1e-3)
     gyr_rate_noise: float = 0.0005
+    # Measure the gyro's white noise at rest: the spread of its samples about each rest
+    # block's mean (zru_period) gives the density, which then replaces gyr_noise in the
+    # process noise (gyr_noise holds until esekf.kernel.adapt.GYR_NOISE_MIN_DOF degrees of
+    # freedom are in, and wherever no rest is seen: a gyro whose per-sample noise nears
+    # rest_gyr rarely holds still within it)
+    gyr_noise_at_rest: bool = True
+    # rad/s/sqrt(Hz), the least white noise density the rest measurement may give: a gyro
+    # whose quantisation hides its noise at rest must not read as noiseless
+    gyr_noise_min: float = 1e-06
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration

@@ -1,4 +1,12 @@
-"""Noise that fits the sensor: the accelerometer noise the filter assumes, learned causally.
+"""Noise that fits the sensor: the gyro and accelerometer noise the filter assumes, learned
+causally.
+
+The gyro's white noise density is measured at rest (gyr_noise_at_rest): within each rest
+block of zru_period seconds the true rate is constant, so the samples' spread about the
+block's mean is the gyro's white noise alone (the bias and any slow drift are in the mean).
+n samples of per-sample variance s^2 = N^2 / dt leave sum (w - mean)^2 ~ s^2 chi2(n - 1) per
+axis; the density^2 is the pooled sum times dt over the pooled degrees of freedom. Until
+GYR_NOISE_MIN_DOF of them are in, gyr_noise holds.
 
 Covariance matching (Mehra 1972; Mohamed and Schwarz 1999): the accelerometer's direction
 residual y has covariance H P H^T + R, so the per-component excess of y^2 over what the
@@ -35,6 +43,46 @@ ADAPT_UNBIAS = 1.0 / (1.0 - math.exp(-ADAPT_CLIP))
 # The first updates are taken whole: they set the scale the clip is relative to (a floor far
 # below the sensor's noise would otherwise let the estimate grow only step by clipped step).
 ADAPT_FREE = 10.0
+# Degrees of freedom before the measured gyro noise replaces gyr_noise: its density then has
+# a relative std of 1 / sqrt(2 * 200) = 5 % (a rest of 0.1 s blocks at 100 Hz gives 27 a block).
+GYR_NOISE_MIN_DOF = 200.0
+
+
+@kernel
+def gyr_density(aux, p):
+    """The gyro's white noise density (rad/s/sqrt(Hz)) the process noise assumes."""
+    if p[L.P_GYR_NOISE_AT_REST] > 0.5 and aux[L.A_GN_DOF] >= GYR_NOISE_MIN_DOF:
+        return max(p[L.P_GYR_NOISE_MIN], math.sqrt(aux[L.A_GN_SS] / aux[L.A_GN_DOF]))
+    return p[L.P_GYR_NOISE]
+
+
+@kernel
+def gyr_rest_sample(aux, gyr):
+    """One gyro sample of the current rest block into its sums about the block's first one."""
+    if aux[L.A_ZRU_N] < 0.5:
+        for i in range(3):
+            aux[L.A_ZRU_REF + i] = gyr[i]
+            aux[L.A_ZRU_SQ + i] = 0.0
+    for i in range(3):
+        d = gyr[i] - aux[L.A_ZRU_REF + i]
+        aux[L.A_ZRU_SQ + i] += d * d
+
+
+@kernel
+def gyr_rest_block(aux):
+    """A finished rest block (zru_sum, zru_n, zru_t, zru_ref, zru_sq) into the pooled
+    measurement of the gyro's white noise."""
+    n = aux[L.A_ZRU_N]
+    if n < 2.0 or not (aux[L.A_ZRU_T] > 0.0):
+        return
+    ss = 0.0
+    for i in range(3):
+        m = aux[L.A_ZRU_SUM + i] - n * aux[L.A_ZRU_REF + i]  # sum about the reference
+        ss += max(0.0, aux[L.A_ZRU_SQ + i] - m * m / n)
+    if not math.isfinite(ss):
+        return
+    aux[L.A_GN_SS] += ss * aux[L.A_ZRU_T] / n  # density^2 = variance * mean dt
+    aux[L.A_GN_DOF] += 3.0 * (n - 1.0)
 
 
 @kernel

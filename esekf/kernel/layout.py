@@ -74,6 +74,11 @@ AUX: tuple[tuple[str, int], ...] = (
     ("mo_dir", 3),  # running mean of the Earth field's direction in the body frame
     ("mo_dir_n", 1),  # magnetometer samples that built it
     ("mo_learn", 1),  # 1 once the motion has turned the field enough for the offset to be learned
+    # the gyro's white noise measured at rest (gyr_noise_at_rest, esekf.kernel.adapt)
+    ("zru_ref", 3),  # first gyro sample of the current rest block (the sums are about it)
+    ("zru_sq", 3),  # sum of squares about it over the block
+    ("gn_ss", 1),  # sum over finished blocks of squared deviations from their mean, times dt
+    ("gn_dof", 1),  # their degrees of freedom (3 (n - 1) per block)
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from esekf.kernel import layout as L
 from esekf.kernel import update as U
+from esekf.kernel.adapt import gyr_rest_block, gyr_rest_sample
 from esekf.kernel.jit import kernel
 from esekf.kernel.models_acc import acc_usable
 from esekf.kernel.state import finite3
@@ -15,7 +16,8 @@ def rest_blocks(x, Pb, aux, rec, p, gyr, acc, dt):
 
     Rest: the gyro and accelerometer stay within rest_gyr / rest_acc of their low-pass
     (time constant rest_tau) and the low-passed rate stays below rest_max_rate, for at
-    least rest_time seconds. This is what lets the bias be learned. Returns (flags, P).
+    least rest_time seconds. This is what lets the bias be learned, and the gyro's white noise
+be measured (esekf.kernel.adapt). Returns (flags, P).
     """
     if not (finite3(gyr) and acc_usable(acc, p)) or not (dt > 0.0):
         # An unusable sample says nothing about rest: skip it without feeding the low-passes
@@ -53,6 +55,7 @@ def rest_blocks(x, Pb, aux, rec, p, gyr, acc, dt):
     # The zero-rate measurement is the mean gyro over a block of zru_period seconds: the mean
     # of n white samples is one measurement with variance zru_noise^2 / n, which carries the
     # same information as n per-sample updates at a fraction of their cost.
+    gyr_rest_sample(aux, gyr)
     for i in range(3):
         aux[L.A_ZRU_SUM + i] += gyr[i]
     aux[L.A_ZRU_N] += 1.0
@@ -66,6 +69,7 @@ def rest_blocks(x, Pb, aux, rec, p, gyr, acc, dt):
         aux[L.A_ZRU_SUM + 1] * inv - x[L.X_B + 1],
         aux[L.A_ZRU_SUM + 2] * inv - x[L.X_B + 2],
     )
+    gyr_rest_block(aux)
     _zru_clear(aux)
     # H = [0, I], ungated (the rest detector is its gate), not recorded
     outcome, Pb = U.measure(x, Pb, p, U.IDENT_BIAS, y, y, y, p[L.P_ZRU_NOISE] ** 2 * inv, aux, -1, 0,
@@ -81,3 +85,5 @@ def _zru_clear(aux):
         aux[L.A_ZRU_SUM + i] = 0.0
     aux[L.A_ZRU_N] = 0.0
     aux[L.A_ZRU_T] = 0.0
+    for i in range(3):
+        aux[L.A_ZRU_SQ + i] = 0.0

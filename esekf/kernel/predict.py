@@ -7,6 +7,7 @@ import math
 from esekf.kernel import cov
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
+from esekf.kernel.adapt import gyr_density
 from esekf.kernel.jit import kernel
 from esekf.kernel.rot import compose_body, qexp, qmul_h, qnormalize, r_wb, rotmat_h, rotmat_j
 from esekf.kernel.state import EYE3, VAR_MAX_BIAS, VAR_MAX_THETA, ZERO33, state_q
@@ -60,7 +61,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     aux[L.A_MAG_DT] += dt
     aux[L.A_CLOCK] += dt  # the aiding streams' gate timers run on it
     jpl = p[L.P_JPL] > 0.5
-    ng2 = (p[L.P_GYR_NOISE] * noise_scale) ** 2
+    ng2 = (gyr_density(aux, p) * noise_scale) ** 2  # gyr_noise, or as measured at rest
     nb2 = p[L.P_GYR_BIAS_RW] ** 2
     q_bb = nb2 * dt
     # the offset's random walk, relative to the reference field (unit-free)
