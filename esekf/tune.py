@@ -203,7 +203,12 @@ class TuneResult:
 
 
 def _config_from(base: FilterConfig, params: dict) -> FilterConfig:
-    return replace(base, **{k: v for k, v in params.items() if not k.startswith(AID_PREFIX)})
+    values = {k: v for k, v in params.items() if not k.startswith(AID_PREFIX)}
+    if "gyr_noise" in values:
+        # a gyro noise measured at rest would replace the searched one after the first rest,
+        # leaving the search nearly blind to it: the tuned value is the one the filter uses
+        values["gyr_noise_at_rest"] = False
+    return replace(base, **values)
 
 
 @dataclass(frozen=True, eq=False)

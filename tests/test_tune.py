@@ -3,6 +3,8 @@ scores, and lets two worker processes share one SQLite study."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -109,3 +111,32 @@ def test_bad_requests_are_clear_errors(logs):
     no_truth = type(no_truth)(t_ns=no_truth.t_ns, gyr_b=no_truth.gyr_b, acc_b=no_truth.acc_b, name="bare")
     with pytest.raises(ValueError, match="no ground truth"):
         tune([no_truth], n_trials=2)
+
+
+def test_a_searched_gyro_noise_is_the_one_the_filter_uses():
+    """With gyr_noise_at_rest on (the default), the density measured at the simulator's rests
+    replaces gyr_noise in the process noise after the first rest, so the search could not
+    tell its trial values apart. The tuner's configurations keep the searched value: after
+    the whole log (two rests), the density the filter assumes is the searched one; with the
+    measurement left on it is the measured one, near the simulator's true noise instead."""
+    from esekf.filter import Eskf
+    from esekf.kernel.adapt import gyr_density
+    from esekf.tune import _config_from
+
+    base = FilterConfig(use_mag=False)
+    assert base.gyr_noise_at_rest
+    true_density = 2e-4
+    log = simulate(SimConfig(duration_s=20.0, rate_hz=100.0, gyr_noise=true_density, seed=3)).log
+
+    def assumed(cfg: FilterConfig) -> float:
+        f = Eskf(cfg)
+        for i in range(len(log)):
+            dt = (log.t_ns[i] - log.t_ns[i - 1]) * 1e-9 if i else 0.0
+            f.step(dt, log.gyr_b[i], log.acc_b[i], None)
+        return float(gyr_density(f._aux, f._p))
+
+    for searched in (5e-5, 2e-3):
+        assert assumed(_config_from(base, {"gyr_noise": searched})) == searched
+        measured = assumed(replace(base, gyr_noise=searched))
+        assert abs(measured / true_density - 1.0) < 0.2  # the rests' thousands of dof: ~2 %
+    assert _config_from(base, {"acc_noise": 1.0}).gyr_noise_at_rest  # untouched otherwise
