@@ -40,9 +40,11 @@ docs/benchmarks.md).
   ``"combined"`` keeps the two-filter inclination with the RTS heading instead.
 - The reported attitude is carried over ``imu_delay`` once, after smoothing, by the rate of
   the interval the delay reaches into (the next sample's gyro).
-- A smoothed heading follows the magnetometer's over the whole log. Where the measured
-  field's north disagrees with the ground truth's (see :mod:`esekf.field_heading`), a
-  forward filter that follows it more loosely can score better in heading.
+- Then the heading's slow part is the forward filter's (:mod:`esekf.smoother_heading`):
+  RTS, like the forward filter, models the magnetometer's error as white, and averaging
+  the field over the whole log spreads a real magnetometer's orientation-dependent error
+  (see :mod:`esekf.field_heading`) over all of it; the future helps the heading at short
+  time scales. ``heading_tau`` sets the split (None: the RTS heading itself).
 
 Memory: what the forward filter's results take (see :func:`smooth`: the backward sweep
 holds the 6x6 matrices of one segment at a time, and runs the forward filter twice).
@@ -63,6 +65,7 @@ from esekf.kernel.jit import compiled
 from esekf.kernel.rot import boxminus, boxplus, difference, qmul_h, qnormalize, rotmat_h
 from esekf.log import ImuLog
 from esekf.results import Records, Results, from_kernel
+from esekf.smoother_heading import HEADING_TAU, heading_correction, with_forward_heading
 
 __all__ = ["smooth"]
 
@@ -323,6 +326,7 @@ def smooth(
     method: str = "average",
     progress: Callable[[int, int], None] | None = None,
     segment: int = SEGMENT,
+    heading_tau: float | None = HEADING_TAU,
 ) -> Results:
     """Smoothed attitude, bias and sigma per sample over a whole log (see the module
     docstring). method: ``"average"`` (default: the mean inclination of RTS and the
@@ -340,6 +344,10 @@ def smooth(
     over it. So the matrices are held for one segment, and the whole log costs what the
     forward filter's results cost, whatever ``segment`` is (the results are identical).
     progress: called with (done, total) over both sweeps.
+
+    heading_tau (s; ``"average"`` and ``"combined"`` with the magnetometer): the heading is
+    the forward filter's over time scales above it and the smoothed one below
+    (esekf.smoother_heading); 0: the forward heading, None: the RTS heading (as in 6D).
     """
     from esekf.kernel.loop import new_state, no_aids, run_log, run_log_recording
 
@@ -353,6 +361,8 @@ def smooth(
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     if segment < 1:
         raise ValueError(f"segment: expected at least 1 sample, got {segment}")
+    if heading_tau is not None and not heading_tau >= 0.0:
+        raise ValueError(f"heading_tau: expected seconds >= 0 or None, got {heading_tau!r}")
     config = config or FilterConfig()
     if not log.has_mag and config.use_mag:
         config = config.with_overrides(use_mag=False)
@@ -364,6 +374,10 @@ def smooth(
     mag_new = log.mag_new if config.use_mag else None
     no_mag, no_mag_new = np.zeros((0, 3)), np.zeros(0, dtype=np.bool_)
     rts, fused = method != "two-filter", method != "rts"
+    # the smoothed heading's departure from the forward one, per sample (esekf.smoother_heading)
+    # (9D only: the reason is the magnetometer's; in 6D the heading is the gyro's, and RTS's)
+    blend = config.use_mag and heading_tau is not None and method in ("average", "combined")
+    delta = np.empty(n) if blend else None
     report = progress or (lambda done, total: None)
 
     def dt_into(a: int, e: int) -> np.ndarray:
@@ -474,6 +488,8 @@ def smooth(
             # the bias (and its sigma) from RTS: better than the fused one on simulated truth
             b_s = b_r[:m]
             v_s[:, 3:6] = np.einsum("nii->ni", P_r[:m, 3:6, 3:6])
+        if delta is not None:
+            delta[a:e] = heading_correction(q_s, qf[:m])
         # carried over imu_delay by the rate of the interval the delay reaches into: for a
         # lag, the next sample's gyro (see esekf.imu_delay.carried's offline form)
         d_s = config.imu_delay
@@ -482,6 +498,10 @@ def smooth(
         b_out[a:e] = b_s
         var[a:e] = v_s
         report(2 * n - a, 2 * n)
+    if delta is not None:
+        # a turn about the world vertical: it commutes with the carry over imu_delay (a
+        # body-frame turn on the right)
+        q_out = with_forward_heading(q_out, delta, t, heading_tau)
     return from_kernel(
         t,
         q_out,

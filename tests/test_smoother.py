@@ -83,13 +83,14 @@ def test_smoother_beats_the_filter_on_simulated_truth(sim, config, method):
 def test_combined_and_average_keep_the_rts_heading(sim, method):
     """combined: the two-filter inclination; average: the inclination of the geodesic
     midpoint of RTS and the two-filter attitude (by scipy: half the relative rotation
-    vector); both the RTS heading."""
+    vector); both the RTS heading when heading_tau is None (its default blend with the
+    forward heading: tests/test_smoother_heading.py)."""
     from scipy.spatial.transform import Rotation
 
     config = FilterConfig(**SIM_NOISE)
     rts = smooth(sim.log, config, method="rts").q_wb
     two = smooth(sim.log, config, method="two-filter").q_wb
-    comb = smooth(sim.log, config, method=method).q_wb
+    comb = smooth(sim.log, config, method=method, heading_tau=None).q_wb
     if method == "combined":
         tilt_from = two
     else:
@@ -172,7 +173,7 @@ def test_average_inclination_beats_both_on_real_data(broad_dir):
         f = score(run_filter(log, config).q_wb, gt, mask, six_d=not use_mag)
         r = score(smooth(log, config, method="rts").q_wb, gt, mask, six_d=not use_mag)
         t = score(smooth(log, config, method="two-filter").q_wb, gt, mask, six_d=not use_mag)
-        a = score(smooth(log, config).q_wb, gt, mask, six_d=not use_mag)
+        a = score(smooth(log, config, heading_tau=None).q_wb, gt, mask, six_d=not use_mag)
         assert max(r.inclination, t.inclination) < f.inclination, (use_mag, f, r, t)
         assert a.inclination <= 0.5 * (r.inclination + t.inclination), (use_mag, r, t, a)
         if use_mag:
