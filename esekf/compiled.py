@@ -103,8 +103,9 @@ def _calls(smoother: bool) -> list[tuple[object, tuple]]:
     if smoother:
         from esekf.smoother import _backward, _fuse, _with_heading_of
 
+        smoothing = (z(6, 6), z(7), z(6, 6), z(6, 6))  # P_post, x_prior, P_prior, F
         calls += [
-            (run_log_recording, (*inputs, z(4), z(3), recs, flags, z(6, 6), z(7), z(6, 6), z(6, 6))),
+            (run_log_recording, (*inputs, z(4), z(3), recs, flags, *smoothing, *no_aids())),
             (_backward, (z(4), z(3), z(6, 6), z(7), z(6, 6), z(6, 6), False, z(4), z(3), z(6, 6))),
             (_fuse, (z(4), z(3), z(6, 6), z(4), z(3), z(6, 6), False, z(4), z(3), z(6, 6))),
             (_with_heading_of, (z(4), z(4), z(4))),

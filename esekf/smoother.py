@@ -53,11 +53,12 @@ holds the 6x6 matrices of one segment at a time, and runs the forward filter twi
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 import quatlib
+from esekf.aid import AidArrays
 from esekf.config import FilterConfig
 from esekf.imu_delay import carried
 from esekf.kernel import layout
@@ -327,6 +328,7 @@ def smooth(
     progress: Callable[[int, int], None] | None = None,
     segment: int = SEGMENT,
     heading_tau: float | None = HEADING_TAU,
+    aids: Sequence[AidArrays] | None = None,
 ) -> Results:
     """Smoothed attitude, bias and sigma per sample over a whole log (see the module
     docstring). method: ``"average"`` (default: the mean inclination of RTS and the
@@ -347,15 +349,16 @@ def smooth(
 
     heading_tau (s; ``"average"`` and ``"combined"`` with the magnetometer): the heading is
     the forward filter's over time scales above it and the smoothed one below
-    (esekf.smoother_heading); 0: the forward heading, None: the RTS heading (as in 6D).
-    """
-    from esekf.kernel.loop import new_state, no_aids, run_log, run_log_recording
+    (esekf.smoother_heading); 0: the forward heading, None: the RTS heading (as in 6D and
+    with aiding streams, whose absolute heading is not the magnetometer's).
 
-    if log.aids:
-        raise ValueError(
-            f"the smoother does not use aiding streams, and {log.name} has "
-            f"{', '.join(a.name for a in log.aids)}: smooth a log without them"
-        )
+    aids: aiding streams as for esekf.run.run_filter (None: the log's own, ``()``: none).
+    The forward pass applies them, so RTS smooths what they measured; the time-reversed
+    filter applies each measurement at its own sample, backwards, with its own gate and
+    alignment state. Results.aids holds the forward pass's (as the innovations and flags).
+    """
+    from esekf.kernel.loop import new_state, run_log, run_log_recording
+    from esekf.run import _Aids, _log_aids
 
     if method not in METHODS:
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
@@ -367,6 +370,7 @@ def smooth(
     if not log.has_mag and config.use_mag:
         config = config.with_overrides(use_mag=False)
     n = len(log)
+    ad = _Aids(_log_aids(log) if aids is None else aids, n)
     p = config.to_params()
     global_error = config.error == "global"
     t, gyr, acc = log.t_ns, log.gyr_b, log.acc_b
@@ -376,7 +380,7 @@ def smooth(
     rts, fused = method != "two-filter", method != "rts"
     # the smoothed heading's departure from the forward one, per sample (esekf.smoother_heading)
     # (9D only: the reason is the magnetometer's; in 6D the heading is the gyro's, and RTS's)
-    blend = config.use_mag and heading_tau is not None and method in ("average", "combined")
+    blend = config.use_mag and not ad.aids and heading_tau is not None and method in ("average", "combined")
     delta = np.empty(n) if blend else None
     report = progress or (lambda done, total: None)
 
@@ -387,13 +391,21 @@ def smooth(
         d[lo - a :] = np.diff(t[lo - 1 : e]).astype(np.float64) * 1e-9
         return d
 
-    def forward(a: int, e: int, state, qf, bf, recs_out, flags_out) -> None:
+    def forward(a: int, e: int, state, aid_st, aid_out, qf, bf, recs_out, flags_out) -> None:
         m = e - a
         run_log_recording(
             dt_into(a, e), gyr[a:e], acc[a:e], no_mag if mag is None else mag[a:e],
             no_mag_new if mag is None else mag_new[a:e], p, *state, qf[:m], bf[:m], recs_out,
-            flags_out, P_post[:m], x_prior[:m], P_prior[:m], F[:m],
+            flags_out, P_post[:m], x_prior[:m], P_prior[:m], F[:m], *ad.chunk(a, e, aid_st, aid_out),
         )
+
+    def reversed_aids(a: int, e: int, aid_st, aid_out) -> tuple[np.ndarray, ...]:
+        """The aiding arguments of the reversed run over samples e-1 .. a: forward sample i
+        is its sample e-1-i, the measurements in reversed order."""
+        j0, j1 = np.searchsorted(ad.idx, (a, e))
+        c = np.ascontiguousarray
+        return (c((e - 1 - ad.idx[j0:j1])[::-1]), c(ad.sid[j0:j1][::-1]), c(ad.q[j0:j1][::-1]), ad.par,
+                aid_st, aid_out[: j1 - j0])  # fmt: skip
 
     # one segment's work space; row m holds the sample after the segment
     rows = min(segment, n) + 1
@@ -410,11 +422,12 @@ def smooth(
 
     start = time.perf_counter()
     state = new_state(p)
+    aid_st, aid_tmp = ad.fresh_state(), np.empty_like(ad.out)  # the re-runs' outputs: aid_tmp
     checkpoints = []
     for a in starts:
         e = min(n, a + segment)
-        checkpoints.append(tuple(s.copy() for s in state))
-        forward(a, e, state, qf, bf, recs_tmp[: e - a], flags[a:e])
+        checkpoints.append((tuple(s.copy() for s in state), aid_st.copy()))
+        forward(a, e, state, aid_st, ad.out, qf, bf, recs_tmp[: e - a], flags[a:e])
         records.store(a, recs_tmp[: e - a])
         report(e, 2 * n)
 
@@ -427,6 +440,7 @@ def smooth(
         back = config.with_overrides(mag_delay=-config.mag_delay, imu_delay=0.0)
         p_b = back.to_params()
         state_b = new_state(p_b)
+        aid_st_b = ad.fresh_state()
         qb, bb, varb = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 6))
         covb = np.empty((rows, 6, 6))
         q2, b2, P2 = np.empty((rows, 4)), np.empty((rows, 3)), np.empty((rows, 6, 6))
@@ -437,7 +451,9 @@ def smooth(
         a = starts[s]
         e = min(n, a + segment)
         m = e - a
-        forward(a, e, tuple(c.copy() for c in checkpoints[s]), qf, bf, recs_tmp[:m], flags_tmp[:m])
+        state_a, aid_st_a = checkpoints[s]
+        forward(a, e, tuple(c.copy() for c in state_a), aid_st_a.copy(), aid_tmp, qf, bf, recs_tmp[:m],
+                flags_tmp[:m])  # fmt: skip
         if rts:
             if after is None:  # the log's last sample: smoothed = filtered
                 q_r[m - 1], b_r[m - 1], P_r[m - 1] = qf[m - 1], bf[m - 1], P_post[m - 1]
@@ -456,7 +472,8 @@ def smooth(
             run_log(
                 (t[i_next] - t[i]).astype(np.float64) * 1e-9, -gyr[i_next], acc[i],
                 no_mag if mag is None else mag[i], no_mag_new if mag is None else mag_new[i],
-                p_b, *state_b, qb[:m], bb[:m], varb[:m], recs_tmp[:m], flags_tmp[:m], covb[:m], *no_aids(),
+                p_b, *state_b, qb[:m], bb[:m], varb[:m], recs_tmp[:m], flags_tmp[:m], covb[:m],
+                *reversed_aids(a, e, aid_st_b, aid_tmp),
             )
             # forward order, the bias (and its cross-covariance) in the forward sign
             q_b = np.ascontiguousarray(qb[:m][::-1])
@@ -513,4 +530,5 @@ def smooth(
         final_P,
         elapsed_s=time.perf_counter() - start,
         meta={"smoothed": method},
+        aids=ad.results(aid_st, ad.out),
     )

@@ -239,8 +239,6 @@ def test_replay_usage_and_configuration_errors(tmp_path):
     sim = simulate(SimConfig(duration_s=5.0, rate_hz=100.0, aid_rate_hz=10.0))
     mcap = write_ros2_log(sim.log, tmp_path / "sim.mcap", aids=[sim.aid])
     base = ["replay", mcap, "--aid-topic", "/vision/pose", "--rerun", "none", "-q"]
-    p = run_cli([*base, "--smooth"], cwd=tmp_path)
-    assert p.returncode == 2 and "the smoother (--smooth) does not use aiding streams" in p.stderr
     cfg = tmp_path / "c.toml"
     cfg.write_text('[aid."/vision/pose"]\nnoise = 2.0\n')
     p = run_cli([*base, "--config", cfg], cwd=tmp_path)

@@ -108,8 +108,16 @@ def test_samples_outside_the_log_are_said_not_dropped_in_silence(sim):
     assert len(said) == 1 and TOPIC in said[0]
 
 
-def test_the_smoother_refuses_aids_rather_than_ignoring_them(sim):
+def test_the_smoother_uses_the_logs_aids_by_default(sim):
+    """As run_filter: the log's own streams unless told otherwise (it used to refuse them)."""
     from esekf.smoother import smooth
 
-    with pytest.raises(ValueError, match="aiding streams"):
-        smooth(replace(sim.log, aids=(sim.aid,)), CFG_6D)
+    log = replace(sim.log, aids=(sim.aid,))
+    by_default = smooth(log, CFG_6D)
+    explicit = smooth(log, CFG_6D, aids=[prepare(sim.aid, AidConfig(), log.t_ns)])
+    without = smooth(log, CFG_6D, aids=())
+    assert np.array_equal(by_default.q_wb, explicit.q_wb)
+    assert len(by_default.aids) == 1 and without.aids == ()
+    truth = sim.log.truth_at_samples()
+    held = score(by_default.q_wb, truth, six_d=True).heading
+    assert held < score(without.q_wb, truth, six_d=True).heading / 2

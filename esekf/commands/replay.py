@@ -199,8 +199,6 @@ def run(args: argparse.Namespace) -> int:
     from esekf.run import run_filter
     from esekf.summary import evaluate_run, format_summary, summarize
 
-    if args.aid_topic and args.smooth:
-        args._subparser.error("--aid-topic: the smoother (--smooth) does not use aiding streams")
     log = read_one(log_path, args)
     aids, aid_toml = log_aids(args, log)
     load(smoother=args.smooth, enabled=not args.quiet)
@@ -208,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
         from esekf.smoother import smooth
 
         with Progress("smooth", enabled=not args.quiet) as bar:
-            results = smooth(log, config, progress=bar)
+            results = smooth(log, config, progress=bar, aids=aids)
     else:
         # aids= only when there are some: a kernel without aiding takes runs without them
         with Progress("filter", enabled=not args.quiet) as bar:

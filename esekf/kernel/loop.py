@@ -105,19 +105,28 @@ def run_log(
 
 @entry
 def run_log_recording(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, rec_out, flags_out,
-                      P_post, x_prior, P_prior, F):
+                      P_post, x_prior, P_prior, F, aid_idx, aid_sid, aid_q, aid_par, aid_st,
+                      aid_out):  # fmt: skip
     """The forward pass of the smoother: :func:`run_log` keeping per sample the posterior
     covariance P_post (N, 6, 6), the prior state and covariance x_prior (N, 7),
     P_prior (N, 6, 6) and the transition F (N, 6, 6) into the sample. q_out is the state
-    itself, not carried forward over imu_delay: the smoother carries its own result."""
+    itself, not carried forward over imu_delay: the smoother carries its own result.
+    Aiding as in :func:`run_log`."""
     n = dt.shape[0]
     have_mag = mag.shape[0] == n and p[L.P_USE_MAG] > 0.5
+    m = aid_idx.shape[0]
+    j0 = 0
     for i in range(n):
         gyr_i = (gyr[i, 0], gyr[i, 1], gyr[i, 2])
         acc_i = (acc[i, 0], acc[i, 1], acc[i, 2])
         mag_i = (mag[i, 0], mag[i, 1], mag[i, 2]) if have_mag else (0.0, 0.0, 0.0)
         has = mag_new[i] if have_mag else False
-        f = step_recording(x, P, aux, rec, p, gyr_i, acc_i, mag_i, has, dt[i], x_prior[i], P_prior[i], F[i])
+        j1 = j0
+        while j1 < m and aid_idx[j1] <= i:
+            j1 += 1
+        f = step_recording(x, P, aux, rec, p, gyr_i, acc_i, mag_i, has, dt[i], x_prior[i], P_prior[i], F[i],
+                           aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1)  # fmt: skip
+        j0 = j1
         for j in range(4):
             q_out[i, j] = x[L.X_Q + j]
         for j in range(3):

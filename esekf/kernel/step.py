@@ -115,6 +115,18 @@ def _imu_updates(x, Pb, aux, rec, p, gyr, acc, mag, has_mag, dt, flags):
 
 
 @kernel
+def _aid_updates(x, Pb, aux, p, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, flags):
+    """The aiding measurements j0 <= j < j1 of this sample, after the IMU's updates."""
+    for j in range(j0, j1):
+        s = aid_sid[j]
+        qm = (aid_q[j, 0], aid_q[j, 1], aid_q[j, 2], aid_q[j, 3])
+        outcome, Pb = aid_update(x, Pb, p, aid_par[s], aid_st[s], qm, aid_out[j], aux)
+        aid_out[j, L.AO_CODE] = outcome
+        flags |= _aid_flags(outcome)
+    return flags, Pb
+
+
+@kernel
 def reported_q(x, aux, p):
     """The attitude the filter reports: the state quaternion turned forward over imu_delay
     by the last good gyro sample less the bias: the predict's nominal kinematics (Sola 2017,
@@ -151,12 +163,7 @@ def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par,
         return initialize(x, P, aux, p, gyr, acc, mag, has_mag) | (0 if has_mag else L.F_MAG_NONE)
     flags, Pb, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
     flags, Pb = _imu_updates(x, Pb, aux, rec, p, gyr, acc, mag, has_mag, dt, flags)
-    for j in range(j0, j1):
-        s = aid_sid[j]
-        qm = (aid_q[j, 0], aid_q[j, 1], aid_q[j, 2], aid_q[j, 3])
-        outcome, Pb = aid_update(x, Pb, p, aid_par[s], aid_st[s], qm, aid_out[j], aux)
-        aid_out[j, L.AO_CODE] = outcome
-        flags |= _aid_flags(outcome)
+    flags, Pb = _aid_updates(x, Pb, aux, p, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, flags)
     cov.store(P, aux, Pb)
     normalize_state(x)
     record_offset(aux, rec, p)
@@ -164,12 +171,15 @@ def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par,
 
 
 @kernel
-def step_recording(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, x_prior, P_prior, F):
-    """:func:`step` without aiding, also writing the prior (after predict, before the
-    updates) into x_prior and P_prior and the step's transition into F (N_ERR, N_ERR): what
-    the smoother needs."""
+def step_recording(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, x_prior, P_prior, F,
+                   aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1):  # fmt: skip
+    """:func:`step`, also writing the prior (after predict, before the updates) into
+    x_prior and P_prior and the step's transition into F (N_ERR, N_ERR): what the smoother
+    needs."""
     clear_record(rec)
     if aux[L.A_INIT] < 0.5:
+        for j in range(j0, j1):
+            aid_out[j, L.AO_CODE] = AID_NOT_APPLIED
         f = initialize(x, P, aux, p, gyr, acc, mag, has_mag) | (0 if has_mag else L.F_MAG_NONE)
         for i in range(L.N_X):
             x_prior[i] = x[i]
@@ -190,6 +200,7 @@ def step_recording(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, x_prior, P_pri
             F[L.E_THETA + i, L.E_THETA + j] = A[3 * i + j]
             F[L.E_THETA + i, L.E_BIAS + j] = B[3 * i + j]
     flags, Pb = _imu_updates(x, Pb, aux, rec, p, gyr, acc, mag, has_mag, dt, flags)
+    flags, Pb = _aid_updates(x, Pb, aux, p, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, flags)
     cov.store(P, aux, Pb)
     normalize_state(x)
     record_offset(aux, rec, p)
