@@ -40,11 +40,16 @@ docs/benchmarks.md).
   ``"combined"`` keeps the two-filter inclination with the RTS heading instead.
 - The reported attitude is carried over ``imu_delay`` once, after smoothing, by the rate of
   the interval the delay reaches into (the next sample's gyro).
-- Then the heading's slow part is the forward filter's (:mod:`esekf.smoother_heading`):
-  RTS, like the forward filter, models the magnetometer's error as white, and averaging
-  the field over the whole log spreads a real magnetometer's orientation-dependent error
-  (see :mod:`esekf.field_heading`) over all of it; the future helps the heading at short
-  time scales. ``heading_tau`` sets the split (None: the RTS heading itself).
+- Then, in 9D without aiding streams, the heading's slow part is the forward filter's
+  (:mod:`esekf.smoother_heading`): RTS, like the forward filter, models the magnetometer's
+  error as white, and averaging the field over the whole log spreads a real
+  magnetometer's orientation-dependent error (see :mod:`esekf.field_heading`) over all of
+  it; the future helps the heading at short time scales. ``heading_tau`` sets the split
+  (None: the RTS heading itself).
+- Aiding streams: the forward pass applies them (RTS then smooths what they measured) and
+  the reversed filter applies each measurement at its own sample, backwards, with its own
+  gate and alignment state (its world's yaw in the aid's is estimated at its first
+  measurement, the log's last).
 
 Memory: what the forward filter's results take (see :func:`smooth`: the backward sweep
 holds the 6x6 matrices of one segment at a time, and runs the forward filter twice).
