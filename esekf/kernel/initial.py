@@ -79,12 +79,9 @@ def initialize(x, P, aux, p, gyr, acc, mag, has_mag):
     for i in range(3, 6):
         P[i, i] = sb2
     aux[L.A_INIT] = 1.0
-    # The accelerometer low-pass frame starts at the initial attitude (any frame would do).
-    for i in range(4):
-        aux[L.A_QI + i] = q[i]
-    for i in range(3):  # the first specific force in that frame: R_wb a_b
-        aux[L.A_ALPI + i] = R[3 * i] * acc[0] + R[3 * i + 1] * acc[1] + R[3 * i + 2] * acc[2]
-        aux[L.A_ALPI2 + i] = aux[L.A_ALPI + i]
+    for i in range(3):  # the accelerometer low-pass (body frame) starts at the first sample
+        aux[L.A_ALPI + i] = acc[i]
+        aux[L.A_ALPI2 + i] = acc[i]
     if finite3(gyr):
         for i in range(3):
             aux[L.A_GYR_LAST + i] = gyr[i]

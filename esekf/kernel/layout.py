@@ -49,14 +49,13 @@ AUX: tuple[tuple[str, int], ...] = (
     ("gyr_last", 3),  # last good gyro sample, held over bad ones
     ("rest_init", 1),  # 1 once the rest low-pass is seeded
     ("mag_dt", 1),  # time since the last magnetometer sample
-    ("qi", 4),  # gyro-integrated attitude of the accelerometer low-pass frame (Hamilton numbers)
-    ("alpi", 3),  # accelerometer low-pass in that frame
+    ("alpi", 3),  # accelerometer low-pass, body frame, turned with the body by each predict
     ("acc_t", 1),  # time since the last accelerometer update
     ("zru_sum", 3),  # gyro sum over the current rest block
     ("zru_n", 1),  # samples in it
     ("zru_t", 1),  # its duration
     ("mag_t", 1),  # time since the last magnetometer update
-    ("alpi2", 3),  # second stage of the accelerometer low-pass
+    ("alpi2", 3),  # second stage of the accelerometer low-pass (body frame, turned likewise)
     ("clock", 1),  # time since the first sample (s): the aiding streams' gate timers use it
     # The magnetometer's hard-iron offset (mag_offset_sigma > 0): its estimate (the field's
     # unit) and the covariance blocks that couple it to the error state [dtheta, db], kept

@@ -9,7 +9,7 @@ from esekf.kernel import mat3 as m3
 from esekf.kernel import update as U
 from esekf.kernel.adapt import acc_variance
 from esekf.kernel.jit import kernel
-from esekf.kernel.rot import r_wb, rotmat_h
+from esekf.kernel.rot import r_wb
 from esekf.kernel.state import finite3, state_q, up_axis
 
 
@@ -85,9 +85,10 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     """Gravity-direction update from the accelerometer (specific force, +g up at rest).
 
     Linear acceleration, three defences: (1) with acc_lp_tau > 0 the measurement is the
-    accelerometer low-passed (one first-order stage, or two cascaded) in a frame integrated
-    from the gyro alone (rotation does not smear the average, while linear acceleration,
-    which comes and goes, averages out), rotated back into the body frame; (2) the noise
+    accelerometer low-passed (one first-order stage, or two cascaded) as a world-fixed
+    average: kept in body coordinates and turned with the body by each predict's gyro
+    increment (esekf.kernel.predict), so rotation does not smear it, while linear
+    acceleration, which comes and goes, averages out; (2) the noise
     std grows by acc_inflation per m/s^2 that the measured magnitude departs from gravity;
     (3) a chi-square gate on the 2-dof NIS rejects the rest. After acc_gate_timeout seconds
     of continuous rejection a sample is taken anyway (the state, not the world, is then the
@@ -98,20 +99,19 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     flags = 0
     tau = p[L.P_ACC_LP_TAU]
     if tau > 0.0:
-        RI = rotmat_h((aux[L.A_QI], aux[L.A_QI + 1], aux[L.A_QI + 2], aux[L.A_QI + 3]))
-        ai = m3.mv(RI, acc)
+        # the averages are kept in the body frame and turned with it by each predict
         if p[L.P_ACC_LP_ORDER] > 1.5:
             # two cascaded stages of tau/2: critically damped, 40 dB/decade above 1/tau
             alpha = min(1.0, 2.0 * dt / tau)
             for i in range(3):
-                aux[L.A_ALPI + i] += alpha * (ai[i] - aux[L.A_ALPI + i])
+                aux[L.A_ALPI + i] += alpha * (acc[i] - aux[L.A_ALPI + i])
                 aux[L.A_ALPI2 + i] += alpha * (aux[L.A_ALPI + i] - aux[L.A_ALPI2 + i])
-            acc = m3.mtv(RI, (aux[L.A_ALPI2], aux[L.A_ALPI2 + 1], aux[L.A_ALPI2 + 2]))
+            acc = (aux[L.A_ALPI2], aux[L.A_ALPI2 + 1], aux[L.A_ALPI2 + 2])
         else:
             alpha = min(1.0, dt / tau)
             for i in range(3):
-                aux[L.A_ALPI + i] += alpha * (ai[i] - aux[L.A_ALPI + i])
-            acc = m3.mtv(RI, (aux[L.A_ALPI], aux[L.A_ALPI + 1], aux[L.A_ALPI + 2]))
+                aux[L.A_ALPI + i] += alpha * (acc[i] - aux[L.A_ALPI + i])
+            acc = (aux[L.A_ALPI], aux[L.A_ALPI + 1], aux[L.A_ALPI + 2])
     # Updates at acc_rate: consecutive low-passed samples carry nearly the same information.
     aux[L.A_ACC_T] += dt
     dt_acc = aux[L.A_ACC_T]

@@ -8,7 +8,7 @@ from esekf.kernel import cov
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
-from esekf.kernel.rot import compose_body, qexp, qmul_h, qnormalize, r_wb, rotmat_h, rotmat_j
+from esekf.kernel.rot import compose_body, qexp, r_wb, rotmat_h, rotmat_j
 from esekf.kernel.state import EYE3, VAR_MAX_BIAS, VAR_MAX_THETA, ZERO33, state_q
 
 GAP_RATE = 1.0  # rad/s, rate uncertainty assumed while no gyro data arrive (gaps)
@@ -29,6 +29,14 @@ def transition(q, th, dq, dt, p):
         return A, m3.scale(-dt, m3.mul(r_wb(q, jpl), m3.right_jacobian(th, -1.0)))
     A = rotmat_j(dq) if jpl else m3.t(rotmat_h(dq))
     return A, m3.scale(-dt, m3.right_jacobian(th, 1.0))
+
+
+@kernel
+def _turn(aux, at, M):
+    """aux[at : at + 3] <- M aux[at : at + 3]."""
+    v = m3.mv(M, (aux[at], aux[at + 1], aux[at + 2]))
+    for i in range(3):
+        aux[at + i] = v[i]
 
 
 @kernel
@@ -93,9 +101,13 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     for i in range(4):
         x[L.X_Q + i] = q[i]
     if p[L.P_ACC_LP_TAU] > 0.0:
-        qi = qnormalize(qmul_h((aux[L.A_QI], aux[L.A_QI + 1], aux[L.A_QI + 2], aux[L.A_QI + 3]), dq))
-        for i in range(4):
-            aux[L.A_QI + i] = qi[i]
+        # The accelerometer's low-pass is a world-fixed average kept in the body frame: the
+        # body turned by Exp(th), so the average's body coordinates turn by R{th}^T, which is
+        # the local error's A (the global error's A is I: then formed here).
+        Rt = m3.t(rotmat_h(dq)) if p[L.P_GLOBAL] > 0.5 else A
+        _turn(aux, L.A_ALPI, Rt)
+        if p[L.P_ACC_LP_ORDER] > 1.5:
+            _turn(aux, L.A_ALPI2, Rt)
     changed, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off)
     if changed:
         flags |= L.F_COV_CLAMPED
