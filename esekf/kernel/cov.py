@@ -41,7 +41,11 @@ def load(P, aux):
     Ptt = (P[0, 0], P[0, 1], P[0, 2], P[1, 0], P[1, 1], P[1, 2], P[2, 0], P[2, 1], P[2, 2])
     Ptb = (P[0, 3], P[0, 4], P[0, 5], P[1, 3], P[1, 4], P[1, 5], P[2, 3], P[2, 4], P[2, 5])
     Pbb = (P[3, 3], P[3, 4], P[3, 5], P[4, 3], P[4, 4], P[4, 5], P[5, 3], P[5, 4], P[5, 5])
-    return (Ptt, Ptb, Pbb, _aux9(aux, A_P_TO), _aux9(aux, A_P_BO), _aux9(aux, A_P_OO))
+    if offset_on(aux):
+        return (Ptt, Ptb, Pbb, _aux9(aux, A_P_TO), _aux9(aux, A_P_BO), _aux9(aux, A_P_OO))
+    # without the offset's states their blocks are zero (store writes them only when on):
+    # constants, which the compiler need not load or carry through the step
+    return (Ptt, Ptb, Pbb, ZERO9, ZERO9, ZERO9)
 
 
 @kernel

@@ -6,7 +6,6 @@ import math
 
 from esekf.kernel.jit import kernel
 from esekf.kernel.layout import N_REC, P_GLOBAL, X_Q
-from esekf.kernel.rot import qnormalize
 
 VAR_MAX_THETA = math.pi * math.pi  # beyond this the attitude is unknown anyway
 VAR_MAX_BIAS = 0.25  # (0.5 rad/s)^2: far above any MEMS gyro bias
@@ -26,9 +25,21 @@ def state_q(x):
 
 @kernel
 def normalize_state(x):
-    q = qnormalize(state_q(x))
-    for i in range(4):
-        x[X_Q + i] = q[i]
+    """Renormalise the state quaternion. It is a product of unit quaternions, so its squared
+    norm n2 = 1 + e is within rounding of 1, and 1/sqrt(n2) = 1.5 - n2/2 + 3e^2/8 + ...: for
+    |e| < 1e-8 that one Newton step is off by under 4e-17, below the unit roundoff, and
+    spares the square root and the division on the step's critical path (the exact form
+    serves any other norm)."""
+    w, vx, vy, vz = state_q(x)
+    n2 = w * w + vx * vx + vy * vy + vz * vz
+    if abs(n2 - 1.0) < 1e-8:
+        s = 1.5 - 0.5 * n2
+    else:
+        s = 1.0 / math.sqrt(n2)
+    x[X_Q] = w * s
+    x[X_Q + 1] = vx * s
+    x[X_Q + 2] = vy * s
+    x[X_Q + 3] = vz * s
 
 
 @kernel
