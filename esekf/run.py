@@ -17,7 +17,10 @@ from esekf.results import Records, Results, from_kernel
 __all__ = ["run_arrays", "run_batch", "run_filter"]
 
 Progress = Callable[[int, int], None]  # (samples done, samples in all)
-CHUNK = 1 << 18  # samples per compiled call when reporting progress
+# samples per compiled call of a whole-log run: its record rows' scratch (1 MiB) stays in
+# cache while they are taken apart into their fields, instead of going out to memory
+# and back (the calls' own cost is a few microseconds each)
+CHUNK = 1 << 13
 BATCH_CHUNK = 4096  # samples per compiled call in a batch: its scratch outputs stay in cache
 
 
@@ -151,7 +154,7 @@ def run_arrays(
     q = np.empty((n, 4))
     b = np.empty((n, 3))
     var = np.empty((n, layout.N_ERR))
-    # The record rows go through a chunk's scratch into their fields (see Records).
+    # The record rows go through a chunk's scratch into their fields (see Records, CHUNK).
     step = max(1, min(n, CHUNK))
     recs = np.empty((step, layout.N_REC))
     records = Records.for_params(n, p)
