@@ -27,7 +27,9 @@ from esekf.writers.ros2_log import write_ros2_log
 
 SIM = SimConfig(duration_s=40.0, rate_hz=100.0, seed=5, gyr_scale_error=(0.03, 0.03, 0.03),
                 aid_rate_hz=10.0, aid_noise_deg=1.0, aid_yaw_offset_deg=25.0)
-CFG_6D = FilterConfig(use_mag=False, gyr_noise=1e-2)
+# a gyro noise far above the white noise, so that the filter listens to the aid rather than to
+# a gyro with a scale error; kept as configured (not replaced by the noise measured at rest)
+CFG_6D = FilterConfig(use_mag=False, gyr_noise=1e-2, gyr_noise_at_rest=False)
 TOPIC = "/vision/pose"
 
 
