@@ -124,6 +124,14 @@ class FilterConfig:
     # attitude an offset and a heading error give the same field, and learning one from
     # the other would turn the heading
     mag_offset_coverage: float = 0.0
+    # s, forgetting time of the online hard-iron estimate (a sphere fit of the raw field that
+    # never looks at the attitude, esekf.kernel.hardiron); 0: off. Minutes: a hard iron is
+    # fixed to the board, so the fit may keep what the motion showed long ago. Not used
+    # with the offset's error states (mag_offset_sigma > 0), which then take the hard iron
+    mag_iron_tau: float = 300.0
+    # the offset is applied once its uncertainty across the up axis (1 sigma) is below this
+    # fraction of the field's norm (0.05: about 3 deg of heading at a dip of 60 deg)
+    mag_iron_tol: float = 0.05
 
     # -- rest detection and zero-rate update ------------------------------------------------
     rest_gyr: float = 0.02  # rad/s, max deviation of the gyro from its low-pass at rest

@@ -22,6 +22,7 @@ from quatlib import from_rotvec
 
 HARD_IRON = (30.0, -20.0, 15.0)  # uT, against a 45 uT field: the raw heading is far off
 ON = {"mag_offset_sigma": 1.0, "mag_offset_rw": 0.002}
+NO_IRON = {"mag_iron_tau": 0.0}  # no hard-iron handling at all (the online fit is on by default)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +54,7 @@ def test_offset_converges_to_the_truth_within_three_sigma(sim_iron, mode):
 
 @pytest.mark.parametrize("mode", ["heading", "vector"])
 def test_heading_with_the_offset_states_beats_the_run_without(sim_iron, mode):
-    off = run_filter(sim_iron.log, FilterConfig(mag_mode=mode))
+    off = run_filter(sim_iron.log, FilterConfig(mag_mode=mode, **NO_IRON))
     on = run_filter(sim_iron.log, FilterConfig(mag_mode=mode, **ON))
     # without the states the offset turns the heading by tens of degrees for good
     assert _heading_rms(off, sim_iron, 0.5, 1.0) > 20.0

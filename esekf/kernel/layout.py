@@ -74,6 +74,19 @@ AUX: tuple[tuple[str, int], ...] = (
     ("mo_dir", 3),  # running mean of the Earth field's direction in the body frame
     ("mo_dir_n", 1),  # magnetometer samples that built it
     ("mo_learn", 1),  # 1 once the motion has turned the field enough for the offset to be learned
+    # the online hard-iron sphere fit (esekf.kernel.hardiron), u = raw field / hi_scale
+    ("hi_scale", 1),  # norm of the first field sample (field units): the fit's unit
+    ("hi_mu", 3),  # weighted mean of u
+    ("hi_my", 1),  # weighted mean of |u|^2
+    ("hi_c", 6),  # weighted covariance of u, upper triangle (xx, xy, xz, yy, yz, zz)
+    ("hi_cy", 3),  # weighted covariance of u with |u|^2
+    ("hi_yy", 1),  # weighted variance of |u|^2
+    ("hi_n", 1),  # samples fed
+    ("hi_t", 1),  # seconds of data fed
+    ("hi_nm", 1),  # mean of the raw |u|
+    ("hi_nv", 1),  # variance of the raw |u|
+    ("hi_b", 3),  # the offset last applied (field units; 0 until trusted)
+    ("hi_ok", 1),  # 1 while the offset is trusted and applied
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------
@@ -133,6 +146,8 @@ FLAGS: tuple[str, ...] = (
     "aid_used",  # an aiding measurement was applied at this step
     "aid_gated",
     "aid_forced",
+    "mag_iron",  # the field was corrected by the online hard-iron estimate
+    "mag_uncal",  # refused: the hard iron is not yet known and the raw norm swings
 )
 
 # Fields whose kernel constant is not simply P_<FIELD>: the name says what the number means.

@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import math
 
+from esekf.kernel import cov
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
 from esekf.kernel import update as U
+from esekf.kernel.hardiron import iron_correct, iron_feed
 from esekf.kernel.jit import kernel
 from esekf.kernel.models_acc import _tangent_basis, direction_model
 from esekf.kernel.rot import r_wb
@@ -132,6 +134,31 @@ def _offset_observable(x, aux, p, dt_mag):
 
 
 @kernel
+def _iron(x, Pb, aux, p, mag, dt_mag):
+    """The online hard-iron estimate (esekf.kernel.hardiron) fed with this raw sample and
+    applied: (field to use, its relative variance across up, flags, P). When the estimate
+    is first trusted the disturbance reference is rebuilt from the corrected field and the
+    heading reopened by the turn the correction makes (the heading so far came from the
+    biased field, or from the gyro since)."""
+    iron_feed(aux, p, mag, dt_mag)
+    R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
+    was = aux[L.A_HI_OK] > 0.5
+    state, mc, v = iron_correct(aux, p, mag, (R[6], R[7], R[8]))
+    if state == 0:
+        return mag, 0.0, L.F_MAG_UNCAL, Pb
+    if state == 1:
+        return mag, 0.0, 0, Pb
+    if not was:
+        aux[L.A_MREF_N] = 0.0
+        a = m3.mv(R, mag)
+        b = m3.mv(R, mc)
+        d = math.atan2(a[0], a[1]) - math.atan2(b[0], b[1])
+        d = math.atan2(math.sin(d), math.cos(d))
+        Pb = cov.add_axis_var(Pb, up_axis(R, p), d * d)
+    return mc, v, L.F_MAG_IRON, Pb
+
+
+@kernel
 def mag_blocks(x, Pb, aux, rec, p, mag):
     """Magnetometer update: heading only (default) or the full field direction.
 
@@ -154,6 +181,12 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
         return 0, Pb
     aux[L.A_MAG_T] = 0.0
     flags = 0
+    iron_var = 0.0  # relative variance of the applied hard-iron estimate across up
+    if p[L.P_MAG_IRON_TAU] > 0.0 and not (p[L.P_MAG_OFFSET_SIGMA] > 0.0):
+        # the offset's error states, when configured, take the hard iron instead
+        mag, iron_var, flags, Pb = _iron(x, Pb, aux, p, mag, dt_mag)
+        if flags & L.F_MAG_UNCAL:
+            return flags, Pb
     offset = p[L.P_MAG_OFFSET_SIGMA] > 0.0
     slack = 0.0  # departure of the corrected field the offset's uncertainty explains (relative)
     if offset:
@@ -223,6 +256,10 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
     ok, kind, y, var, h1, h2, ho1, ho2 = field_rows(R, p, mag, nm, mw, aux[L.A_MREF_DIP], vector, offset)
     if not ok:
         return flags | L.F_MAG_BAD, Pb  # field vertical: no heading in it
+    if iron_var > 0.0:
+        # the estimate's own error turns the field by about its relative size (heading: over
+        # the horizontal part's share)
+        var += iron_var * (1.0 if vector else nm * nm / (mw[0] * mw[0] + mw[1] * mw[1]))
     outcome, Pb = U.measure(
         x, Pb, p, kind, y, h1, h2, var, rec, L.R_MAG_INNOV, L.R_MAG_NIS,
         aux, L.A_MAG_REJ_T, p[L.P_MAG_GATE], p[L.P_MAG_GATE_TIMEOUT], dt_mag,

@@ -1,0 +1,151 @@
+"""An attitude-free online estimate of the magnetometer's hard-iron offset (mag_iron_tau > 0).
+
+A body-fixed offset b puts the raw field on a sphere about b, whatever the attitude:
+|m - b|^2 = r^2. That is linear in (b, c = r^2 - |b|^2): |m|^2 = 2 m . b + c, so a least-squares
+fit over the samples seen so far needs only their exponentially weighted moments (forgetting
+time mag_iron_tau). With c eliminated it is 4 Cov(u) b = 2 Cov(u, |u|^2), u the field in
+units of the first sample's norm (any magnetometer unit works the same). The fit never looks
+at the filter's attitude, so a wrong heading cannot corrupt it.
+
+- Coverage: Cov(u) is the spread of the field's directions. With sigma^2 the variance of the
+  fit's residual |u|^2 - 2 u . b - c, the offset's covariance is
+  sigma^2 / (4 N) (Cov(u) + ridge)^-1, N the independent samples: the seconds of data (up to
+  the forgetting time) over CORR_TIME, so that the rate does not decide it. A small ridge
+  keeps directions the motion never spanned at zero offset (a level vehicle turning only about
+  up leaves the vertical offset unknown: it is left out, and it hardly turns the heading).
+- Trust: the offset is applied once the part of its uncertainty that turns the heading (the
+  components across the body's up axis, from the accelerometer-held tilt) is below
+  mag_iron_tol times the field's norm. Until then a field whose norm swings as the body
+  turns (relative spread over RAW_SPREAD) is refused, so the heading coasts on the gyro
+  rather than following a biased field; a steady raw field (calibrated, or not turning) is
+  used as it is.
+- Robustness: a sample whose residual is beyond ROBUST_K sigma of the current fit (a magnet
+  near the sensor, a disturbance that changes the field's norm) enters with weight
+  (ROBUST_K sigma / |residual|)^2, and the residual scale itself learns only from residuals
+  clipped there, so an episode of disturbed samples moves the fit little.
+"""
+
+from __future__ import annotations
+
+import math
+
+from esekf.kernel import cov
+from esekf.kernel import layout as L
+from esekf.kernel import mat3 as m3
+from esekf.kernel.jit import kernel
+
+CORR_TIME = 1.0  # s: the residuals (soft iron, motion-correlated noise) count once per second
+RIDGE = 1e-4  # of Cov(u), dimensionless: a direction spread below ~1 % of the field stays at b = 0
+ROBUST_K = 3.0  # residuals beyond this many sigma are down-weighted
+MIN_SAMPLES = 50.0
+# the smallest residual std assumed (relative to |u|^2 ~ 1): a noiseless sphere is not exact
+NOISE_FLOOR = 1e-3
+# squared Mahalanobis distance of the offset from zero (3 dof) beyond which it is certainly
+# there (about 4 sigma)
+SIGNIFICANT = 25.0  # samples before the robust weights and the trust test start
+# relative spread of the raw norm above which an untrusted field is refused: well above the
+# noise and soft iron of a calibrated magnetometer (a few percent), below what a hard iron of
+# a fifth of the field shows while the body turns
+RAW_SPREAD = 0.1
+
+
+@kernel
+def iron_solve(aux, tau):
+    """(ok, b, c, cov_b, s2, d2) of the current moments, in units of the first field's norm:
+    the offset, c = r^2 - |b|^2, the offset's covariance, the fit's residual variance and
+    the offset's squared Mahalanobis distance from zero."""
+    C = (
+        aux[L.A_HI_C], aux[L.A_HI_C + 1], aux[L.A_HI_C + 2],
+        aux[L.A_HI_C + 1], aux[L.A_HI_C + 3], aux[L.A_HI_C + 4],
+        aux[L.A_HI_C + 2], aux[L.A_HI_C + 4], aux[L.A_HI_C + 5],
+    )  # fmt: skip
+    tr = C[0] + C[4] + C[8]
+    ok, Ci = cov.inv3(m3.add_diag(C, RIDGE * tr + 1e-12))
+    if not ok:
+        return False, (0.0, 0.0, 0.0), 0.0, C, 0.0, 0.0
+    cuy = (aux[L.A_HI_CY], aux[L.A_HI_CY + 1], aux[L.A_HI_CY + 2])
+    b = m3.mv(Ci, cuy)
+    b = (0.5 * b[0], 0.5 * b[1], 0.5 * b[2])
+    mu = (aux[L.A_HI_MU], aux[L.A_HI_MU + 1], aux[L.A_HI_MU + 2])
+    c = aux[L.A_HI_MY] - 2.0 * m3.dot(mu, b)
+    # the residual y - 2 u.b - c has mean zero; its variance from the centred moments
+    s2 = aux[L.A_HI_YY] - 4.0 * m3.dot(b, cuy) + 4.0 * m3.dot(b, m3.mv(C, b))
+    s2 = max(s2, NOISE_FLOOR * NOISE_FLOOR)
+    n = max(1.0, min(aux[L.A_HI_T], tau) / CORR_TIME)
+    Cr = m3.add_diag(C, RIDGE * tr + 1e-12)
+    d2 = 4.0 * n / s2 * m3.dot(b, m3.mv(Cr, b))  # b^T cov_b^-1 b: how far from no offset
+    return True, b, c, m3.scale(s2 / (4.0 * n), Ci), s2, d2
+
+
+@kernel
+def iron_feed(aux, p, mag, dt):
+    """Add one raw field sample (field units) to the fit's moments, robustly weighted: a
+    residual beyond ROBUST_K times its predicted std (the fit's scatter plus the parameters'
+    uncertainty at this direction) enters with weight (that / |residual|)^2."""
+    if aux[L.A_HI_SCALE] <= 0.0:
+        aux[L.A_HI_SCALE] = math.sqrt(m3.dot(mag, mag))
+    tau = p[L.P_MAG_IRON_TAU]
+    s = 1.0 / aux[L.A_HI_SCALE]
+    u = (mag[0] * s, mag[1] * s, mag[2] * s)
+    y = m3.dot(u, u)
+    n = aux[L.A_HI_N]
+    a = max(1.0 / (n + 1.0), min(1.0, dt / tau))
+    du = (u[0] - aux[L.A_HI_MU], u[1] - aux[L.A_HI_MU + 1], u[2] - aux[L.A_HI_MU + 2])
+    dy = y - aux[L.A_HI_MY]
+    if n >= MIN_SAMPLES:
+        ok, b, c, Sb, s2, _ = iron_solve(aux, tau)
+        if ok:
+            e = y - 2.0 * m3.dot(u, b) - c
+            pv = s2 * (1.0 + CORR_TIME / max(aux[L.A_HI_T], CORR_TIME)) + 4.0 * m3.dot(du, m3.mv(Sb, du))
+            if e * e > ROBUST_K * ROBUST_K * pv:
+                a *= ROBUST_K * ROBUST_K * pv / (e * e)
+    # exponentially weighted means and centred (co)variances, in their recursive centred form
+    k = 0
+    for i in range(3):
+        for j in range(i, 3):
+            aux[L.A_HI_C + k] = (1.0 - a) * (aux[L.A_HI_C + k] + a * du[i] * du[j])
+            k += 1
+        aux[L.A_HI_CY + i] = (1.0 - a) * (aux[L.A_HI_CY + i] + a * du[i] * dy)
+        aux[L.A_HI_MU + i] += a * du[i]
+    aux[L.A_HI_YY] = (1.0 - a) * (aux[L.A_HI_YY] + a * dy * dy)
+    aux[L.A_HI_MY] += a * dy
+    # the raw norm's mean and variance, unweighted: what the untrusted field is judged by
+    a0 = max(1.0 / (n + 1.0), min(1.0, dt / tau))
+    dn = math.sqrt(y) - aux[L.A_HI_NM]
+    aux[L.A_HI_NV] = (1.0 - a0) * (aux[L.A_HI_NV] + a0 * dn * dn)
+    aux[L.A_HI_NM] += a0 * dn
+    aux[L.A_HI_N] = n + 1.0
+    aux[L.A_HI_T] += dt
+
+
+@kernel
+def iron_correct(aux, p, mag, up):
+    """The field to use: (state, m, extra_var). state 0: refuse the sample (the fit is not
+    trusted and the raw norm swings); 1: the raw field; 2: corrected, m - b, with extra_var
+    the squared relative uncertainty of b across up (rad^2 of field direction). up: the
+    body's up axis (unit, body frame)."""
+    if aux[L.A_HI_N] < MIN_SAMPLES:
+        return 1, mag, 0.0
+    ok, b, c, Sb, _, d2 = iron_solve(aux, p[L.P_MAG_IRON_TAU])
+    r2 = c + m3.dot(b, b)
+    trusted = False
+    v = 0.0
+    steady = not (aux[L.A_HI_NV] > (RAW_SPREAD * aux[L.A_HI_NM]) ** 2)
+    if ok and r2 > 0.0:
+        Su = m3.mv(Sb, up)
+        v = max(0.0, (Sb[0] + Sb[4] + Sb[8]) - m3.dot(up, Su)) / r2
+        tol = p[L.P_MAG_IRON_TOL]
+        if aux[L.A_HI_OK] > 0.5:
+            trusted = v < 4.0 * tol * tol  # hysteresis: kept until its uncertainty doubles
+        else:
+            # a steady raw field is left as it is unless the fit shows an offset for sure:
+            # correcting a calibrated field by a noisy estimate of zero only adds error
+            trusted = v < tol * tol and (d2 > SIGNIFICANT or not steady)
+    aux[L.A_HI_OK] = 1.0 if trusted else 0.0
+    sc = aux[L.A_HI_SCALE]
+    if trusted:
+        for i in range(3):
+            aux[L.A_HI_B + i] = b[i] * sc
+        return 2, (mag[0] - b[0] * sc, mag[1] - b[1] * sc, mag[2] - b[2] * sc), v
+    # untrusted: the raw field only while its norm is steady over the fit's window
+    return (1 if steady else 0), mag, 0.0
