@@ -19,10 +19,11 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   turns (relative spread over RAW_SPREAD) is refused, so the heading coasts on the gyro
   rather than following a biased field; a steady raw field (calibrated, or not turning) is
   used as it is.
-- Robustness: a sample whose residual is beyond ROBUST_K sigma of the current fit (a magnet
-  near the sensor, a disturbance that changes the field's norm) enters with weight
-  (ROBUST_K sigma / |residual|)^2, and the residual scale itself learns only from residuals
-  clipped there, so an episode of disturbed samples moves the fit little.
+- Robustness: a sample whose residual is beyond ROBUST_K times its predicted std (the fit's
+  scatter and the parameters' uncertainty at that direction) enters with weight
+  (ROBUST_K std / |residual|)^2; once the fit is trusted, an episode of such samples (a
+  magnet near the sensor, a disturbance that changes the field's norm) is left out whole
+  and the field refused as disturbed while it lasts.
 """
 
 from __future__ import annotations
@@ -97,8 +98,22 @@ def iron_feed(aux, p, mag, dt):
         if ok:
             e = y - 2.0 * m3.dot(u, b) - c
             pv = s2 * (1.0 + CORR_TIME / max(aux[L.A_HI_T], CORR_TIME)) + 4.0 * m3.dot(du, m3.mv(Sb, du))
-            if e * e > ROBUST_K * ROBUST_K * pv:
-                a *= ROBUST_K * ROBUST_K * pv / (e * e)
+            k2 = ROBUST_K * ROBUST_K
+            z = e * e / pv
+            if z > k2:
+                a *= k2 / z
+            # an episode: the residuals stay large over a second. Samples of a magnet carried
+            # along lie on a sphere about another centre, which crosses the true one: some of
+            # them fit, one by one, and would drag the fit over. Once the fit is trusted, the
+            # whole episode is left out (for at most mag_newref_time: a field that stays
+            # different that long is the new one).
+            aux[L.A_HI_Z] += min(1.0, dt / CORR_TIME) * (min(z, 10.0 * k2) - aux[L.A_HI_Z])
+            if aux[L.A_HI_OK] > 0.5 and aux[L.A_HI_Z] > k2:
+                aux[L.A_HI_REJ_T] += dt
+                if aux[L.A_HI_REJ_T] < p[L.P_MAG_NEWREF_TIME]:
+                    return
+            else:
+                aux[L.A_HI_REJ_T] = 0.0
     # exponentially weighted means and centred (co)variances, in their recursive centred form
     k = 0
     for i in range(3):
@@ -121,7 +136,8 @@ def iron_feed(aux, p, mag, dt):
 @kernel
 def iron_correct(aux, p, mag, up):
     """The field to use: (state, m, extra_var). state 0: refuse the sample (the fit is not
-    trusted and the raw norm swings); 1: the raw field; 2: corrected, m - b, with extra_var
+    trusted and the raw norm swings); 3: refuse it as disturbed (the fit is trusted and this
+    is an episode of samples off its sphere); 1: the raw field; 2: corrected, m - b, with extra_var
     the squared relative uncertainty of b across up (rad^2 of field direction). up: the
     body's up axis (unit, body frame)."""
     if aux[L.A_HI_N] < MIN_SAMPLES:
@@ -143,6 +159,8 @@ def iron_correct(aux, p, mag, up):
             trusted = v < tol * tol and (d2 > SIGNIFICANT or not steady)
     aux[L.A_HI_OK] = 1.0 if trusted else 0.0
     sc = aux[L.A_HI_SCALE]
+    if trusted and aux[L.A_HI_REJ_T] > 0.0 and aux[L.A_HI_REJ_T] < p[L.P_MAG_NEWREF_TIME]:
+        return 3, mag, 0.0
     if trusted:
         for i in range(3):
             aux[L.A_HI_B + i] = b[i] * sc

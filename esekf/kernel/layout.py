@@ -87,6 +87,8 @@ AUX: tuple[tuple[str, int], ...] = (
     ("hi_nv", 1),  # variance of the raw |u|
     ("hi_b", 3),  # the offset last applied (field units; 0 until trusted)
     ("hi_ok", 1),  # 1 while the offset is trusted and applied
+    ("hi_z", 1),  # the fit's squared normalised residual, averaged over about a second
+    ("hi_rej_t", 1),  # time of the current episode of samples off the trusted fit
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

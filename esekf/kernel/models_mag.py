@@ -146,6 +146,8 @@ def _iron(x, Pb, aux, p, mag, dt_mag):
     state, mc, v = iron_correct(aux, p, mag, (R[6], R[7], R[8]))
     if state == 0:
         return mag, 0.0, L.F_MAG_UNCAL, Pb
+    if state == 3:
+        return mag, 0.0, L.F_MAG_UNCAL | L.F_MAG_DISTURBED, Pb
     if state == 1:
         return mag, 0.0, 0, Pb
     if not was:
