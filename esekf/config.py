@@ -130,8 +130,8 @@ class FilterConfig:
     # with the offset's error states (mag_offset_sigma > 0), which then take the hard iron
     mag_iron_tau: float = 300.0
     # the offset is applied once its uncertainty across the up axis (1 sigma) is below this
-    # fraction of the field's norm (0.1: about 6 deg of field direction; the filter then
-    # takes the estimate's uncertainty as extra magnetometer noise)
+    # fraction of the horizontal field (0.1: about 6 deg of heading); the filter then takes
+    # that uncertainty as extra magnetometer noise
     mag_iron_tol: float = 0.1
 
     # -- rest detection and zero-rate update ------------------------------------------------

@@ -14,16 +14,16 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   keeps directions the motion never spanned at zero offset (a level vehicle turning only about
   up leaves the vertical offset unknown: it is left out, and it hardly turns the heading).
 - Trust: the offset is applied once the part of its uncertainty that turns the heading (the
-  components across the body's up axis, from the accelerometer-held tilt) is below
-  mag_iron_tol times the field's norm. Until then a field whose norm swings as the body
-  turns (relative spread over RAW_SPREAD) is refused, so the heading coasts on the gyro
-  rather than following a biased field; a steady raw field (calibrated, or not turning) is
-  used as it is.
+  components across the body's up axis, from the accelerometer-held tilt, against the
+  horizontal field) is below mag_iron_tol. A raw field whose norm stays steady (relative
+  spread below RAW_SPREAD: calibrated, or not turning) is corrected only when the offset is
+  also certainly there (SIGNIFICANT). Until trusted, the raw field goes to the filter's
+  usual norm and dip detector.
 - Robustness: a sample whose residual is beyond ROBUST_K times its predicted std (the fit's
   scatter and the parameters' uncertainty at that direction) enters with weight
   (ROBUST_K std / |residual|)^2; once the fit is trusted, an episode of such samples (a
-  magnet near the sensor, a disturbance that changes the field's norm) is left out whole
-  and the field refused as disturbed while it lasts.
+  magnet near the sensor, a disturbance that changes the field's norm) is left out of the
+  fit whole (the field itself then meets the filter's norm and dip detector).
 """
 
 from __future__ import annotations
@@ -35,16 +35,19 @@ from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
 
-CORR_TIME = 1.0  # s: the residuals (soft iron, motion-correlated noise) count once per second
+# s: the residuals (soft iron, calibration errors, the motion's pattern) are correlated over
+# seconds; they count as independent once per CORR_TIME
+CORR_TIME = 5.0
 RIDGE = 1e-4  # of Cov(u), dimensionless: a direction spread below ~1 % of the field stays at b = 0
 ROBUST_K = 3.0  # residuals beyond this many sigma are down-weighted
-MIN_SAMPLES = 50.0
+EPISODE_TIME = 1.0  # s, the residuals' average that tells an episode of disturbed samples
+MIN_SAMPLES = 50.0  # samples before the robust weights and the trust test start
 # the smallest residual std assumed (relative to |u|^2 ~ 1): a noiseless sphere is not exact
 NOISE_FLOOR = 1e-3
 # squared Mahalanobis distance of the offset from zero (3 dof) beyond which it is certainly
 # there (about 4 sigma)
-SIGNIFICANT = 25.0  # samples before the robust weights and the trust test start
-# relative spread of the raw norm above which an untrusted field is refused: well above the
+SIGNIFICANT = 25.0
+# relative spread of the raw norm below which the field counts as steady: well above the
 # noise and soft iron of a calibrated magnetometer (a few percent), below what a hard iron of
 # a fifth of the field shows while the body turns
 RAW_SPREAD = 0.1
@@ -102,12 +105,12 @@ def iron_feed(aux, p, mag, dt):
             z = e * e / pv
             if z > k2:
                 a *= k2 / z
-            # an episode: the residuals stay large over a second. Samples of a magnet carried
+            # an episode: the residuals stay large over EPISODE_TIME. Samples of a magnet carried
             # along lie on a sphere about another centre, which crosses the true one: some of
             # them fit, one by one, and would drag the fit over. Once the fit is trusted, the
             # whole episode is left out (for at most mag_newref_time: a field that stays
             # different that long is the new one).
-            aux[L.A_HI_Z] += min(1.0, dt / CORR_TIME) * (min(z, 10.0 * k2) - aux[L.A_HI_Z])
+            aux[L.A_HI_Z] += min(1.0, dt / EPISODE_TIME) * (min(z, 10.0 * k2) - aux[L.A_HI_Z])
             if aux[L.A_HI_OK] > 0.5 and aux[L.A_HI_Z] > k2:
                 aux[L.A_HI_REJ_T] += dt
                 if aux[L.A_HI_REJ_T] < p[L.P_MAG_NEWREF_TIME]:
@@ -135,11 +138,9 @@ def iron_feed(aux, p, mag, dt):
 
 @kernel
 def iron_correct(aux, p, mag, up):
-    """The field to use: (state, m, extra_var). state 0: refuse the sample (the fit is not
-    trusted and the raw norm swings); 3: refuse it as disturbed (the fit is trusted and this
-    is an episode of samples off its sphere); 1: the raw field; 2: corrected, m - b, with extra_var
-    the squared relative uncertainty of b across up (rad^2 of field direction). up: the
-    body's up axis (unit, body frame)."""
+    """The field to use: (state, m, extra_var). state 1: the raw field; 2: corrected, m - b,
+    with extra_var the squared uncertainty of b across up relative to the horizontal field
+    (rad^2 of heading). up: the body's up axis (unit, body frame)."""
     if aux[L.A_HI_N] < MIN_SAMPLES:
         return 1, mag, 0.0
     ok, b, c, Sb, _, d2 = iron_solve(aux, p[L.P_MAG_IRON_TAU])
@@ -147,9 +148,16 @@ def iron_correct(aux, p, mag, up):
     trusted = False
     v = 0.0
     steady = not (aux[L.A_HI_NV] > (RAW_SPREAD * aux[L.A_HI_NM]) ** 2)
+    sc = aux[L.A_HI_SCALE]
     if ok and r2 > 0.0:
+        mc = (mag[0] / sc - b[0], mag[1] / sc - b[1], mag[2] / sc - b[2])
+        mu = m3.dot(mc, up)
+        # the horizontal field the heading comes from: of the fit's sphere, but never larger
+        # than the raw field's (a fit to a small patch of directions can put its centre far
+        # away, with a radius to match)
+        h2 = min(r2, aux[L.A_HI_NM] ** 2) * (1.0 - mu * mu / max(m3.dot(mc, mc), 1e-300))
         Su = m3.mv(Sb, up)
-        v = max(0.0, (Sb[0] + Sb[4] + Sb[8]) - m3.dot(up, Su)) / r2
+        v = max(0.0, (Sb[0] + Sb[4] + Sb[8]) - m3.dot(up, Su)) / max(h2, 1e-300)
         tol = p[L.P_MAG_IRON_TOL]
         if aux[L.A_HI_OK] > 0.5:
             trusted = v < 4.0 * tol * tol  # hysteresis: kept until its uncertainty doubles
@@ -158,12 +166,8 @@ def iron_correct(aux, p, mag, up):
             # correcting a calibrated field by a noisy estimate of zero only adds error
             trusted = v < tol * tol and (d2 > SIGNIFICANT or not steady)
     aux[L.A_HI_OK] = 1.0 if trusted else 0.0
-    sc = aux[L.A_HI_SCALE]
-    if trusted and aux[L.A_HI_REJ_T] > 0.0 and aux[L.A_HI_REJ_T] < p[L.P_MAG_NEWREF_TIME]:
-        return 3, mag, 0.0
     if trusted:
         for i in range(3):
             aux[L.A_HI_B + i] = b[i] * sc
         return 2, (mag[0] - b[0] * sc, mag[1] - b[1] * sc, mag[2] - b[2] * sc), v
-    # untrusted: the raw field only while its norm is steady over the fit's window
-    return (1 if steady else 0), mag, 0.0
+    return 1, mag, 0.0

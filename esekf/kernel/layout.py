@@ -149,7 +149,6 @@ FLAGS: tuple[str, ...] = (
     "aid_gated",
     "aid_forced",
     "mag_iron",  # the field was corrected by the online hard-iron estimate
-    "mag_uncal",  # refused: the hard iron is not yet known and the raw norm swings
 )
 
 # Fields whose kernel constant is not simply P_<FIELD>: the name says what the number means.

@@ -144,10 +144,6 @@ def _iron(x, Pb, aux, p, mag, dt_mag):
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     was = aux[L.A_HI_OK] > 0.5
     state, mc, v = iron_correct(aux, p, mag, (R[6], R[7], R[8]))
-    if state == 0:
-        return mag, 0.0, L.F_MAG_UNCAL, Pb
-    if state == 3:
-        return mag, 0.0, L.F_MAG_UNCAL | L.F_MAG_DISTURBED, Pb
     if state == 1:
         return mag, 0.0, 0, Pb
     if not was:
@@ -187,8 +183,6 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
     if p[L.P_MAG_IRON_TAU] > 0.0 and not (p[L.P_MAG_OFFSET_SIGMA] > 0.0):
         # the offset's error states, when configured, take the hard iron instead
         mag, iron_var, flags, Pb = _iron(x, Pb, aux, p, mag, dt_mag)
-        if flags & L.F_MAG_UNCAL:
-            return flags, Pb
     offset = p[L.P_MAG_OFFSET_SIGMA] > 0.0
     slack = 0.0  # departure of the corrected field the offset's uncertainty explains (relative)
     if offset:
