@@ -78,6 +78,21 @@ AUX: tuple[tuple[str, int], ...] = (
     ("zru_sq", 3),  # sum of squares about it over the block
     ("gn_ss", 1),  # sum over finished blocks of squared deviations from their mean, times dt
     ("gn_dof", 1),  # their degrees of freedom (3 (n - 1) per block)
+    # the online hard-iron sphere fit (esekf.kernel.hardiron), u = raw field / hi_scale
+    ("hi_scale", 1),  # norm of the first field sample (field units): the fit's unit
+    ("hi_mu", 3),  # weighted mean of u
+    ("hi_my", 1),  # weighted mean of |u|^2
+    ("hi_c", 6),  # weighted covariance of u, upper triangle (xx, xy, xz, yy, yz, zz)
+    ("hi_cy", 3),  # weighted covariance of u with |u|^2
+    ("hi_yy", 1),  # weighted variance of |u|^2
+    ("hi_n", 1),  # samples fed
+    ("hi_t", 1),  # seconds of data fed
+    ("hi_nm", 1),  # mean of the raw |u|
+    ("hi_nv", 1),  # variance of the raw |u|
+    ("hi_b", 3),  # the offset last applied (field units; 0 until trusted)
+    ("hi_ok", 1),  # 1 while the offset is trusted and applied
+    ("hi_z", 1),  # the fit's squared normalised residual, averaged over about a second
+    ("hi_rej_t", 1),  # time of the current episode of samples off the trusted fit
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------
@@ -137,6 +152,7 @@ FLAGS: tuple[str, ...] = (
     "aid_used",  # an aiding measurement was applied at this step
     "aid_gated",
     "aid_forced",
+    "mag_iron",  # the field was corrected by the online hard-iron estimate
 )
 
 # Fields whose kernel constant is not simply P_<FIELD>: the name says what the number means.
