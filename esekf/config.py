@@ -64,8 +64,10 @@ class FilterConfig:
     # block's mean (zru_period) gives the density, which then replaces gyr_noise in the
     # process noise (gyr_noise holds until esekf.kernel.adapt.GYR_NOISE_MIN_DOF degrees of
     # freedom are in, and wherever no rest is seen: a gyro whose per-sample noise nears
-    # rest_gyr rarely holds still within it)
-    gyr_noise_at_rest: bool = True
+    # rest_gyr rarely holds still within it). Off by default: the white noise alone leaves
+    # out what gyr_noise usually also covers in motion (scale factor, vibration), and the
+    # filter then grows too sure of its heading to take an absolute aid
+    gyr_noise_at_rest: bool = False
     # rad/s/sqrt(Hz), the least white noise density the rest measurement may give: a gyro
     # whose quantisation hides its noise at rest must not read as noiseless
     gyr_noise_min: float = 1e-06

@@ -44,7 +44,7 @@ def learned(log, cfg: FilterConfig, gyr=None) -> tuple[np.ndarray, float]:
 def test_measured_density_converges_to_the_true_noise(density, rate):
     sc = SimConfig(duration_s=20.0, rate_hz=rate, gyr_noise=density, seed=4)
     sim = simulate(sc)
-    est, dof = learned(sim.log, FilterConfig(use_mag=False))
+    est, dof = learned(sim.log, FilterConfig(use_mag=False, gyr_noise_at_rest=True))
     assert dof >= 4 * GYR_NOISE_MIN_DOF  # both rests (start and end) were measured
     rel_sd = 0.5 * np.sqrt(2.0 / dof)
     assert abs(est[-1] / density - 1.0) < 4.0 * rel_sd, (est[-1] / density, rel_sd)
@@ -61,7 +61,7 @@ def test_slow_turn_at_rest_does_not_read_as_noise():
     t = sim.log.t_s
     still = t < 4.5  # inside the first rest: the true rate there is zero
     gyr[still, 2] += 0.05  # the filter sees a slow turn that the rest detector accepts
-    est, dof = learned(sim.log, FilterConfig(use_mag=False), gyr)
+    est, dof = learned(sim.log, FilterConfig(use_mag=False, gyr_noise_at_rest=True), gyr)
     at = np.flatnonzero(still)[-1]
     assert np.isfinite(est[at])
     rel_sd = 0.5 * np.sqrt(2.0 / dof)
@@ -79,7 +79,7 @@ def test_a_burst_at_rest_ends_the_rest_and_is_not_measured():
     t = sim.log.t_s
     burst = (t >= 22.0) & (t < 22.5)
     gyr[burst] += np.random.default_rng(2).normal(0.0, 1.0, (burst.sum(), 3))
-    est, dof = learned(sim.log, FilterConfig(use_mag=False), gyr)
+    est, dof = learned(sim.log, FilterConfig(use_mag=False, gyr_noise_at_rest=True), gyr)
     assert np.all(np.isfinite(est[t > 5.0]))
     assert abs(est[-1] / 2e-4 - 1.0) < 4.0 * 0.5 * np.sqrt(2.0 / dof), est[-1]
 

@@ -114,7 +114,7 @@ def test_bad_requests_are_clear_errors(logs):
 
 
 def test_a_searched_gyro_noise_is_the_one_the_filter_uses():
-    """With gyr_noise_at_rest on (the default), the density measured at the simulator's rests
+    """With gyr_noise_at_rest on, the density measured at the simulator's rests
     replaces gyr_noise in the process noise after the first rest, so the search could not
     tell its trial values apart. The tuner's configurations keep the searched value: after
     the whole log (two rests), the density the filter assumes is the searched one; with the
@@ -123,8 +123,7 @@ def test_a_searched_gyro_noise_is_the_one_the_filter_uses():
     from esekf.kernel.adapt import gyr_density
     from esekf.tune import _config_from
 
-    base = FilterConfig(use_mag=False)
-    assert base.gyr_noise_at_rest
+    base = FilterConfig(use_mag=False, gyr_noise_at_rest=True)
     true_density = 2e-4
     log = simulate(SimConfig(duration_s=20.0, rate_hz=100.0, gyr_noise=true_density, seed=3)).log
 
