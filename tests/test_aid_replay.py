@@ -29,8 +29,9 @@ SIM = SimConfig(duration_s=60.0, rate_hz=100.0, seed=2, gyr_scale_error=(0.03, 0
                 aid_rate_hz=10.0, aid_noise_deg=1.0, aid_gaps=2, aid_gap_s=4.0, aid_yaw_offset_deg=40.0)
 # The filter is told of the scale error as rate noise (3 % of this motion's rates, white at
 # 100 Hz, is of this order); with the generic gyro noise it would trust its integration over
-# the aid, whose innovations it would then gate as outliers.
-GYR = {"gyr_noise": 1e-2}
+# the aid, whose innovations it would then gate as outliers. The noise measured at rest
+# (gyr_noise_at_rest) is the gyro's white noise alone and would replace it: off.
+GYR = {"gyr_noise": 1e-2, "gyr_noise_at_rest": False}
 CFG_6D = FilterConfig(use_mag=False, **GYR)
 
 
@@ -109,7 +110,7 @@ def _summary_heading(out: str) -> float:
 def test_replay_with_an_aid_topic(sim, tmp_path: Path):
     log = write_ros2_log(sim.log, tmp_path / "sim.mcap", aids=[sim.aid])
     cfg = tmp_path / "gyro.toml"
-    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\n")
+    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\ngyr_noise_at_rest = false\n")
     base = ["replay", log, "--6d", "--config", cfg, "--rerun", "none"]
     free = run_cli(base, cwd=tmp_path)
     assert free.returncode == 0, free.stderr
@@ -140,7 +141,7 @@ def test_replay_with_an_aid_topic(sim, tmp_path: Path):
 def test_replay_with_aid_columns_of_a_csv(sim, tmp_path: Path):
     log = write_log_csv(tmp_path / "sim.csv", sim.log, aids=[sim.aid])
     cfg = tmp_path / "gyro.toml"
-    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\n")
+    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\ngyr_noise_at_rest = false\n")
     p = run_cli(["replay", log, "--6d", "--config", cfg, "--aid-topic", "vision_pose", "--rerun", "none"],
                 cwd=tmp_path)
     assert p.returncode == 0, p.stderr

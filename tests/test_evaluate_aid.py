@@ -20,7 +20,8 @@ def test_evaluate_uses_the_aid_of_each_log(tmp_path: Path):
     sim = simulate(SIM)
     log = write_ros2_log(sim.log, tmp_path / "sim.mcap", aids=[sim.aid])
     cfg = tmp_path / "c.toml"
-    cfg.write_text('[filter]\ngyr_noise = 0.01\n\n[aid]\nnoise_deg = 1.5\n')
+    # the scale error as rate noise, not replaced by the noise at rest (see test_aid_replay)
+    cfg.write_text('[filter]\ngyr_noise = 0.01\ngyr_noise_at_rest = false\n\n[aid]\nnoise_deg = 1.5\n')
     base = ["evaluate", log, log, "--6d", "--config", cfg, "--json", "-q"]
     free = run_cli(base, tmp_path)
     aided = run_cli([*base, "--aid-topic", "/vision/pose"], tmp_path)

@@ -27,7 +27,8 @@ from esekf.writers.ros2_log import write_ros2_log
 
 SIM = SimConfig(duration_s=40.0, rate_hz=100.0, seed=5, gyr_scale_error=(0.03, 0.03, 0.03),
                 aid_rate_hz=10.0, aid_noise_deg=1.0, aid_yaw_offset_deg=25.0)
-CFG_6D = FilterConfig(use_mag=False, gyr_noise=1e-2)
+# the scale error as rate noise, not replaced by the noise at rest (see test_aid_replay)
+CFG_6D = FilterConfig(use_mag=False, gyr_noise=1e-2, gyr_noise_at_rest=False)
 TOPIC = "/vision/pose"
 
 

@@ -26,7 +26,8 @@ from esekf.writers.ros2_log import write_ros2_log
 # with 1 deg of noise, has two 4 s gaps and its world is turned 40 deg (estimated).
 SIM = SimConfig(duration_s=60.0, rate_hz=100.0, seed=2, gyr_scale_error=(0.03, 0.03, 0.03),
                 aid_rate_hz=10.0, aid_noise_deg=1.0, aid_gaps=2, aid_gap_s=4.0, aid_yaw_offset_deg=40.0)
-GYR = {"gyr_noise": 1e-2}  # the scale error told to the filter as rate noise (see test_aid_replay)
+# the scale error told to the filter as rate noise, not replaced by the noise at rest (see test_aid_replay)
+GYR = {"gyr_noise": 1e-2, "gyr_noise_at_rest": False}
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +101,7 @@ def _summary(out: str) -> tuple[float, float]:
 def test_replay_smooth_with_an_aid_topic(sim, tmp_path: Path):
     log = write_ros2_log(sim.log, tmp_path / "sim.mcap", aids=[sim.aid])
     cfg = tmp_path / "gyro.toml"
-    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\n")
+    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\ngyr_noise_at_rest = false\n")
     base = ["replay", log, "--6d", "--config", cfg, "--rerun", "none", "--smooth"]
     free = run_cli(base, cwd=tmp_path)
     assert free.returncode == 0, free.stderr

@@ -19,7 +19,8 @@ from esekf.writers.ros2_log import write_ros2_log
 # the aid holds; the aid at 10 Hz, 1 deg of noise, two 4 s gaps, in a world turned 40 deg.
 SIM = SimConfig(duration_s=60.0, rate_hz=100.0, seed=2, gyr_scale_error=(0.03, 0.03, 0.03),
                 aid_rate_hz=10.0, aid_noise_deg=1.0, aid_gaps=2, aid_gap_s=4.0, aid_yaw_offset_deg=40.0)
-BASE = FilterConfig(use_mag=False, gyr_noise=1e-2)
+# the scale error as rate noise, not replaced by the noise at rest (see test_aid_replay)
+BASE = FilterConfig(use_mag=False, gyr_noise=1e-2, gyr_noise_at_rest=False)
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +61,8 @@ def test_tune_cli_writes_the_tuned_aid_table_that_replay_reads(sim, tmp_path: Pa
     log = write_ros2_log(sim.log, tmp_path / "sim.mcap", aids=[sim.aid])
     start = tmp_path / "start.toml"
     # a per-stream table: the tuned value must land there, where the stream reads it
-    start.write_text('[filter]\ngyr_noise = 0.01\n\n[aid."/vision/pose"]\nnoise_deg = 20.0\ngate = 16.3\n')
+    start.write_text('[filter]\ngyr_noise = 0.01\ngyr_noise_at_rest = false\n\n'
+                     '[aid."/vision/pose"]\nnoise_deg = 20.0\ngate = 16.3\n')
     out = tmp_path / "best.toml"
     r = run_cli(["tune", log, "--6d", "--config", start, "--aid-topic", "/vision/pose", "--params",
                  "aid.noise_deg", "--trials", "12", "--folds", "0", "--out", out, "-q"],
