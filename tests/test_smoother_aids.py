@@ -57,6 +57,19 @@ def test_the_aid_makes_the_smoother_better_and_it_stays_no_worse_than_the_filter
         assert getattr(aided, what) <= getattr(forward, what), (what, forward, aided)
 
 
+@pytest.mark.parametrize("use_mag", [False, True])
+def test_the_time_reversed_filter_applies_the_aid_too(sim, aid, use_mag):
+    """"two-filter" fuses the forward filter with the time-reversed one alone. Two
+    independent estimates of equal quality fuse to 1/sqrt(2) of either's error; a reversed
+    filter that left the aid out would drift in heading by the scale error and add little
+    to the aided forward one (about 0.8 to 1.0 of its heading error here)."""
+    cfg = FilterConfig(use_mag=use_mag, **GYR)
+    six_d = not use_mag
+    forward = _score(run_filter(sim.log, cfg, aids=[aid]), sim, six_d)
+    fused = _score(smooth(sim.log, cfg, method="two-filter", aids=[aid]), sim, six_d)
+    assert fused.heading < forward.heading / np.sqrt(2.0), (forward, fused)
+
+
 def test_the_smoother_bridges_the_aids_gaps_from_both_sides(sim, aid):
     """Inside a gap the forward filter coasts on the gyro from the gap's start; the smoother
     also has the measurement at its end: its error inside the gaps is the smaller."""
