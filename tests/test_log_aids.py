@@ -110,7 +110,7 @@ def test_samples_outside_the_log_are_said_not_dropped_in_silence(sim):
 
 
 def test_the_smoother_uses_the_logs_aids_by_default(sim):
-    """As run_filter: the log's own streams unless told otherwise (it used to refuse them)."""
+    """As run_filter: the log's own streams unless told otherwise."""
     from esekf.smoother import smooth
 
     log = replace(sim.log, aids=(sim.aid,))
