@@ -26,7 +26,8 @@ from esekf.writers.ros2_log import write_ros2_log
 # with 1 deg of noise, has two 4 s gaps and its world is turned 40 deg (estimated).
 SIM = SimConfig(duration_s=60.0, rate_hz=100.0, seed=2, gyr_scale_error=(0.03, 0.03, 0.03),
                 aid_rate_hz=10.0, aid_noise_deg=1.0, aid_gaps=2, aid_gap_s=4.0, aid_yaw_offset_deg=40.0)
-GYR = {"gyr_noise": 1e-2}  # the scale error told to the filter as rate noise (see test_aid_replay)
+# the scale error told to the filter as rate noise, not replaced by the noise at rest (see test_aid_replay)
+GYR = {"gyr_noise": 1e-2, "gyr_noise_at_rest": False}
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +55,19 @@ def test_the_aid_makes_the_smoother_better_and_it_stays_no_worse_than_the_filter
     assert aided.heading < free.heading / 2 and aided.total < free.total / 2, (free, aided)
     for what in ("total", "heading", "inclination"):
         assert getattr(aided, what) <= getattr(forward, what), (what, forward, aided)
+
+
+@pytest.mark.parametrize("use_mag", [False, True])
+def test_the_time_reversed_filter_applies_the_aid_too(sim, aid, use_mag):
+    """"two-filter" fuses the forward filter with the time-reversed one alone. Two
+    independent estimates of equal quality fuse to 1/sqrt(2) of either's error; a reversed
+    filter that left the aid out would drift in heading by the scale error and add little
+    to the aided forward one (about 0.8 to 1.0 of its heading error here)."""
+    cfg = FilterConfig(use_mag=use_mag, **GYR)
+    six_d = not use_mag
+    forward = _score(run_filter(sim.log, cfg, aids=[aid]), sim, six_d)
+    fused = _score(smooth(sim.log, cfg, method="two-filter", aids=[aid]), sim, six_d)
+    assert fused.heading < forward.heading / np.sqrt(2.0), (forward, fused)
 
 
 def test_the_smoother_bridges_the_aids_gaps_from_both_sides(sim, aid):
@@ -100,7 +114,7 @@ def _summary(out: str) -> tuple[float, float]:
 def test_replay_smooth_with_an_aid_topic(sim, tmp_path: Path):
     log = write_ros2_log(sim.log, tmp_path / "sim.mcap", aids=[sim.aid])
     cfg = tmp_path / "gyro.toml"
-    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\n")
+    cfg.write_text(f"[filter]\ngyr_noise = {GYR['gyr_noise']}\ngyr_noise_at_rest = false\n")
     base = ["replay", log, "--6d", "--config", cfg, "--rerun", "none", "--smooth"]
     free = run_cli(base, cwd=tmp_path)
     assert free.returncode == 0, free.stderr
