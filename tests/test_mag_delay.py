@@ -82,10 +82,13 @@ def test_smoother_compensates_in_both_directions(lagging, prompt):
     it compensated the forward way, the backward filter would see twice the lag). Each
     smoother with the lag compensated does what it does on the magnetometer without one."""
     gt, mask = lagging.q_wb, lagging.moving
+    # the passes' own heading (heading_tau=None): the default keeps the forward filter's slow
+    # heading, which would mix the forward filter's compensation into the passes'
     for method in ("rts", "two-filter", "combined"):
-        late = score(smooth(lagging.log, SIM, method=method).q_wb, gt, mask)
-        fixed = score(smooth(lagging.log, SIM.with_overrides(mag_delay=0.03), method=method).q_wb, gt, mask)
-        best = score(smooth(prompt.log, SIM, method=method).q_wb, gt, mask)
+        late = score(smooth(lagging.log, SIM, method=method, heading_tau=None).q_wb, gt, mask)
+        fixed = score(smooth(lagging.log, SIM.with_overrides(mag_delay=0.03), method=method,
+                             heading_tau=None).q_wb, gt, mask)
+        best = score(smooth(prompt.log, SIM, method=method, heading_tau=None).q_wb, gt, mask)
         assert abs(fixed.heading - best.heading) < 0.02 * best.heading, (method, fixed, best)
         assert late.heading > 1.5 * best.heading, (method, late, best)
 

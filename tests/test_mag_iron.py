@@ -14,7 +14,7 @@ import pytest
 from step_api import step_attitudes
 
 import quatlib
-from esekf.config import FilterConfig
+from esekf.config import FilterConfig, load_config
 from esekf.kernel import layout as L
 from esekf.kernel.hardiron import iron_correct, iron_feed, iron_solve
 from esekf.metrics import error_angles_deg
@@ -24,13 +24,14 @@ from esekf.simulate import MAG_UNITS, SimConfig, simulate
 NORM = 45.0  # uT, the simulator's default Earth field
 HARD_IRON = (30.0, -20.0, 15.0)  # uT: the raw heading is tens of degrees off
 NO_IRON = FilterConfig(mag_iron_tau=0.0)
+IRON = load_config("raw-mag")  # the shipped profile that turns the fit on
 
 
 def _fit(sim, cfg=None, mag=None):
     """Drive the fit over the log: per sample the state iron_correct gave (0 refused, 1 raw,
     2 corrected), and at the end the offset (field units), its covariance and the aux."""
     log = sim.log
-    cfg = FilterConfig() if cfg is None else cfg
+    cfg = IRON if cfg is None else cfg
     mag = log.mag_b if mag is None else mag
     up = quatlib.to_matrix(sim.q_wb)[:, 2, :]  # world up in body coordinates
     p = cfg.to_params()
@@ -79,7 +80,7 @@ def test_no_rotation_no_offset_applied():
     assert sim.moving.mean() < 0.01
     states = _fit(sim)[0]
     assert np.all(states == 1)
-    r = run_filter(sim.log, FilterConfig())
+    r = run_filter(sim.log, IRON)
     assert not r.flag("mag_iron").any()
     # the filter is then the one without the fit, bit for bit
     np.testing.assert_array_equal(r.q_wb, run_filter(sim.log, NO_IRON).q_wb)
@@ -114,9 +115,9 @@ def test_any_unit_gives_the_same_attitude(sim_iron, unit):
     """The fit works in units of the first field's norm: the log in another unit gives the
     same run (to rounding), with the offset learned and applied."""
     scale = 1.0 / NORM if unit == "au" else MAG_UNITS[unit]
-    ref = run_filter(sim_iron.log, FilterConfig())
+    ref = run_filter(sim_iron.log, IRON)
     log = replace(sim_iron.log, mag_b=sim_iron.log.mag_b * scale)
-    r = run_filter(log, FilterConfig())
+    r = run_filter(log, IRON)
     assert np.all(np.isfinite(r.q_wb))
     assert np.array_equal(r.flag("mag_iron"), ref.flag("mag_iron"))
     # to rounding: 2 acos(w) resolves about 1e-6 deg near zero
@@ -124,7 +125,7 @@ def test_any_unit_gives_the_same_attitude(sim_iron, unit):
 
 
 def test_the_filter_with_the_fit_beats_the_biased_field(sim_iron):
-    on = run_filter(sim_iron.log, FilterConfig())
+    on = run_filter(sim_iron.log, IRON)
     off = run_filter(sim_iron.log, NO_IRON)
     # the biased field turns the heading by degrees for good; corrected, it is the clean
     # field's (a fraction of a degree)
@@ -137,7 +138,7 @@ def test_a_calibrated_magnetometer_is_left_alone():
     """Without hard iron the fit finds no offset for sure, so it applies none: the run is the
     one without the fit."""
     sim = simulate(SimConfig(duration_s=60.0, seed=2))
-    on = run_filter(sim.log, FilterConfig())
+    on = run_filter(sim.log, IRON)
     off = run_filter(sim.log, NO_IRON)
     assert not on.flag("mag_iron").any()
     np.testing.assert_array_equal(on.q_wb, off.q_wb)
@@ -145,6 +146,6 @@ def test_a_calibrated_magnetometer_is_left_alone():
 
 def test_step_api_gives_the_whole_log_run_with_the_fit(sim_iron):
     log = sim_iron.log.slice(0, 4000)
-    whole = run_filter(log, FilterConfig())
+    whole = run_filter(log, IRON)
     assert whole.flag("mag_iron").any()
-    np.testing.assert_array_equal(step_attitudes(log, FilterConfig()), whole.q_wb)
+    np.testing.assert_array_equal(step_attitudes(log, IRON), whole.q_wb)
