@@ -59,11 +59,18 @@ def error_angles_deg(q_est: np.ndarray, q_gt: np.ndarray) -> tuple[np.ndarray, n
     return out[0], out[1], out[2]
 
 
+def heading_difference(q: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The signed angle (rad, in [-pi, pi]) of the turn about the reference z axis in
+    q (x) p^-1 (Hamilton q_wb, (..., 4)): how far the heading of q is from that of p, the
+    twist of their left difference (either sign of each quaternion gives the same angle)."""
+    e = quatlib.difference_left(q, p)
+    e = np.where(e[..., :1] < 0, -e, e)
+    return 2.0 * np.arctan2(e[..., 3], e[..., 0])
+
+
 def _heading_sin_cos(q_est: np.ndarray, q_gt: np.ndarray) -> tuple[float, float]:
     """Sums of sin and cos of the signed heading errors (rotations about the reference z)."""
-    e = quatlib.difference_left(q_est, q_gt)
-    e = np.where(e[..., :1] < 0, -e, e)
-    psi = 2.0 * np.arctan2(e[..., 3], e[..., 0])
+    psi = heading_difference(q_est, q_gt)
     return float(np.sum(np.sin(psi))), float(np.sum(np.cos(psi)))
 
 

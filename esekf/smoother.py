@@ -70,6 +70,7 @@ from esekf.kernel import layout
 from esekf.kernel.jit import compiled
 from esekf.kernel.rot import boxminus, boxplus, difference, qmul_h, qnormalize, rotmat_h
 from esekf.log import ImuLog
+from esekf.metrics import heading_difference
 from esekf.results import Records, Results, from_kernel
 from esekf.smoother_heading import HEADING_TAU, heading_correction, with_forward_heading
 
@@ -303,8 +304,7 @@ def _heading_turn(q_f_last, q_b_last):
     """The turn about the world vertical that puts the backward trajectory's heading onto
     the forward one at the last sample (6D: the backward filter's heading is arbitrary and
     unobservable)."""
-    e = quatlib.difference_left(q_f_last, q_b_last)
-    return quatlib.Exp(np.array([0.0, 0.0, 2.0 * np.arctan2(e[3], e[0])]))
+    return quatlib.Exp(np.array([0.0, 0.0, float(heading_difference(q_f_last, q_b_last))]))
 
 
 def _turned(turn, q_b, P_b, global_error):

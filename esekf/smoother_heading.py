@@ -24,6 +24,7 @@ import numpy as np
 from scipy.signal import lfilter
 
 import quatlib
+from esekf.metrics import heading_difference
 
 __all__ = ["HEADING_TAU", "heading_correction", "lowpass_both_ways", "with_forward_heading"]
 
@@ -33,10 +34,10 @@ HEADING_TAU = 10.0
 
 
 def heading_correction(q_s: np.ndarray, q_f: np.ndarray) -> np.ndarray:
-    """The angle (rad, in (-pi, pi]) of the turn about the world vertical in q_s (x) q_f^-1:
-    how far the heading of q_s is from that of q_f (Hamilton q_wb, (N, 4))."""
-    e = quatlib.product(q_s, quatlib.conjugate(q_f))
-    return 2.0 * np.arctan2(e[:, 3], e[:, 0])
+    """The angle (rad, in [-pi, pi]) of the turn about the world vertical in q_s (x) q_f^-1:
+    how far the heading of q_s is from that of q_f (Hamilton q_wb, (N, 4);
+    esekf.metrics.heading_difference)."""
+    return heading_difference(q_s, q_f)
 
 
 def lowpass_both_ways(x: np.ndarray, a: float) -> np.ndarray:
