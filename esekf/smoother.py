@@ -72,7 +72,13 @@ from esekf.kernel.rot import boxminus, boxplus, difference, qmul_h, qnormalize, 
 from esekf.log import ImuLog
 from esekf.metrics import heading_difference
 from esekf.results import Records, Results, from_kernel
-from esekf.smoother_heading import HEADING_TAU, heading_correction, with_forward_heading
+from esekf.smoother_heading import (
+    HEADING_TAU,
+    forward_weight,
+    heading_correction,
+    heading_variance,
+    with_forward_heading,
+)
 
 __all__ = ["smooth"]
 
@@ -387,6 +393,7 @@ def smooth(
     # (9D only: the reason is the magnetometer's; in 6D the heading is the gyro's, and RTS's)
     blend = config.use_mag and not ad.aids and heading_tau is not None and method in ("average", "combined")
     delta = np.empty(n) if blend else None
+    v_head = np.empty(n) if blend else None
     report = progress or (lambda done, total: None)
 
     def dt_into(a: int, e: int) -> np.ndarray:
@@ -512,6 +519,7 @@ def smooth(
             v_s[:, 3:6] = np.einsum("nii->ni", P_r[:m, 3:6, 3:6])
         if delta is not None:
             delta[a:e] = heading_correction(q_s, qf[:m])
+            v_head[a:e] = heading_variance(qf[:m], P_post[:m], global_error)
         # carried over imu_delay by the rate of the interval the delay reaches into: for a
         # lag, the next sample's gyro (see esekf.imu_delay.carried's offline form)
         d_s = config.imu_delay
@@ -523,7 +531,7 @@ def smooth(
     if delta is not None:
         # a turn about the world vertical: it commutes with the carry over imu_delay (a
         # body-frame turn on the right)
-        q_out = with_forward_heading(q_out, delta, t, heading_tau)
+        q_out = with_forward_heading(q_out, delta, t, heading_tau, forward_weight(v_head))
     return from_kernel(
         t,
         q_out,

@@ -118,3 +118,62 @@ def test_with_forward_heading_keeps_the_fast_part_and_the_inclination():
     mid = slice(n // 4, 3 * n // 4)  # away from the ends, where a ramp's low-pass lags
     assert np.abs(left[mid] - fast[mid]).max() < 0.1 * np.abs(fast).max() + 0.02 * slow.max()
     assert np.abs(left[mid]).max() < 0.5 * slow.max()
+
+
+def test_heading_variance_is_the_world_vertical_component():
+    """A local (body-frame) attitude covariance turned into the world frame with scipy's
+    rotation matrix gives the same heading variance as the global form's third axis; and the
+    heading of attitudes drawn from that covariance spreads by it (20000 draws: the sample
+    variance is within 5 %, about 7 of its standard errors)."""
+    from scipy.spatial.transform import Rotation
+
+    from esekf.smoother_heading import heading_variance
+
+    rng = np.random.default_rng(5)
+    n = 50
+    q = quatlib.normalize(rng.normal(size=(n, 4)))
+    L = rng.normal(size=(n, 6, 6)) * 0.01
+    P = L @ np.transpose(L, (0, 2, 1)) + 1e-6 * np.eye(6)
+    R = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # scipy is scalar-last
+    P_w = P.copy()
+    P_w[:, 0:3, 0:3] = R @ P[:, 0:3, 0:3] @ np.transpose(R, (0, 2, 1))
+    np.testing.assert_allclose(heading_variance(q, P, False), heading_variance(q, P_w, True), rtol=1e-10)
+    k = 20000
+    draws = rng.multivariate_normal(np.zeros(3), P[0, 0:3, 0:3], size=k)
+    q_pert = Rotation.from_quat(np.tile(q[0, [1, 2, 3, 0]], (k, 1))) * Rotation.from_rotvec(draws)
+    q_pert = q_pert.as_quat()[:, [3, 0, 1, 2]]
+    spread = np.var(heading_correction(q_pert, np.tile(q[0], (k, 1))))
+    assert abs(spread / heading_variance(q[:1], P[:1], False)[0] - 1.0) < 0.05
+
+
+def test_forward_weight_discounts_only_a_grown_variance():
+    """The prior's large variance at the start keeps weight 1; an episode over which the
+    variance grows tenfold above its typical value gets weight 1/10 at its peak."""
+    from esekf.smoother_heading import forward_weight
+
+    typical = 1e-4
+    v = np.full(1000, typical)
+    v[:50] = np.geomspace(1.0, typical, 50)  # the start: the prior coming down
+    v[500:600] = typical * np.concatenate([np.linspace(1, 10, 50), np.linspace(10, 1, 50)])
+    w = forward_weight(v)
+    assert np.all(w[:50] == 1.0)
+    assert np.all(w[100:500] == 1.0) and np.all(w[600:] == 1.0)
+    assert w[549] == pytest.approx(0.1, rel=0.02)
+    assert np.all(w[500:600] <= 1.0) and np.all(w[500:600] > 0.0)
+    np.testing.assert_array_equal(forward_weight(np.full(10, np.nan)), np.ones(10))
+
+
+def test_smoother_bridges_a_refused_magnetometer_on_broad(broad_dir, monkeypatch):
+    """BROAD trial 32 has a magnet attached to the sensor for much of the trial: the forward
+    filter refuses the field and coasts on the gyro, its heading variance growing. There the
+    forward filter's slow heading is worth less, and the smoothed heading leans on the
+    smoother, which has the field from both sides: it beats the blend that keeps the forward
+    heading's slow part regardless (weight 1) by a fifth or more."""
+    import esekf.smoother as smoother_mod
+
+    log = read_log(broad_dir / "32_disturbed_attached_magnet_1cm.mat")
+    gt, mask = log.truth_at_samples(), log.score_mask
+    weighted = score(smooth(log).q_wb, gt, mask)
+    monkeypatch.setattr(smoother_mod, "forward_weight", lambda v: np.ones(len(v)))
+    unweighted = score(smooth(log).q_wb, gt, mask)
+    assert weighted.heading < 0.8 * unweighted.heading, (weighted, unweighted)
