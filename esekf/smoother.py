@@ -531,7 +531,7 @@ def smooth(
     if delta is not None:
         # a turn about the world vertical: it commutes with the carry over imu_delay (a
         # body-frame turn on the right)
-        q_out = with_forward_heading(q_out, delta, t, heading_tau, forward_weight(v_head))
+        with_forward_heading(q_out, delta, t, heading_tau, forward_weight(v_head), out=q_out)
     return from_kernel(
         t,
         q_out,

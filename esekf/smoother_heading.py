@@ -46,6 +46,7 @@ __all__ = [
 # s: the time scale above which the forward filter's heading is kept (see the module
 # docstring; the benchmarks measure the choice)
 HEADING_TAU = 10.0
+_BLOCK = 65536  # samples turned at a time
 
 
 def heading_correction(q_s: np.ndarray, q_f: np.ndarray) -> np.ndarray:
@@ -99,17 +100,22 @@ def lowpass_both_ways(x: np.ndarray, a: float) -> np.ndarray:
 
 
 def with_forward_heading(
-    q: np.ndarray, delta: np.ndarray, t_ns: np.ndarray, tau: float, weight: np.ndarray | None = None
+    q: np.ndarray,
+    delta: np.ndarray,
+    t_ns: np.ndarray,
+    tau: float,
+    weight: np.ndarray | None = None,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """q (Hamilton q_wb, (N, 4), a smoothed attitude) turned about the world vertical by
     minus the slow part of delta (:func:`heading_correction` of the smoothed against the
     forward attitude, per sample): what is left of delta is its part faster than tau
     seconds. The filter's coefficient is that of the median sample interval. weight ((N,),
     :func:`forward_weight`) scales the slow part per sample; tau = 0 ignores it (the forward
-    heading exactly)."""
+    heading exactly). out: where to write the result ((N, 4); q itself is allowed)."""
     n = q.shape[0]
     if n == 0:
-        return q
+        return q if out is None else out
     if tau <= 0.0:
         slow = np.unwrap(delta)
     else:
@@ -117,7 +123,12 @@ def with_forward_heading(
         slow = lowpass_both_ways(np.unwrap(delta), min(1.0, max(dt, 0.0) / tau))
         if weight is not None:
             slow = slow * weight
-    turn = np.zeros((n, 4))
-    turn[:, 0] = np.cos(-0.5 * slow)
-    turn[:, 3] = np.sin(-0.5 * slow)
-    return quatlib.normalize(quatlib.product(turn, q))
+    out = np.empty_like(q) if out is None else out
+    # in blocks, so that a long log needs no whole-log temporaries beyond slow
+    for a in range(0, n, _BLOCK):
+        e = min(n, a + _BLOCK)
+        turn = np.zeros((e - a, 4))
+        turn[:, 0] = np.cos(-0.5 * slow[a:e])
+        turn[:, 3] = np.sin(-0.5 * slow[a:e])
+        out[a:e] = quatlib.normalize(quatlib.product(turn, q[a:e]))
+    return out

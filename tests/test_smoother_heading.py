@@ -177,3 +177,20 @@ def test_smoother_bridges_a_refused_magnetometer_on_broad(broad_dir, monkeypatch
     monkeypatch.setattr(smoother_mod, "forward_weight", lambda v: np.ones(len(v)))
     unweighted = score(smooth(log).q_wb, gt, mask)
     assert weighted.heading < 0.8 * unweighted.heading, (weighted, unweighted)
+
+
+def test_with_forward_heading_in_blocks_and_in_place(monkeypatch):
+    """Block by block (here 7 samples a block) and written into q itself, the result is the
+    whole-array one."""
+    import esekf.smoother_heading as sh
+
+    rng = np.random.default_rng(2)
+    n = 100
+    q = quatlib.normalize(rng.normal(size=(n, 4)))
+    delta = 0.1 * np.cumsum(rng.normal(size=n))
+    t_ns = np.arange(n, dtype=np.int64) * 10_000_000
+    whole = sh.with_forward_heading(q, delta, t_ns, 0.2)
+    monkeypatch.setattr(sh, "_BLOCK", 7)
+    q2 = q.copy()
+    assert sh.with_forward_heading(q2, delta, t_ns, 0.2, out=q2) is q2
+    np.testing.assert_array_equal(q2, whole)
