@@ -94,12 +94,11 @@ def _with_magnet(sim, t0: float, t1: float, offset_ut) -> np.ndarray:
     return mag
 
 
-@pytest.mark.xfail(strict=True, reason="known weakness: with CORR_TIME = 5 s (what keeps BROAD's "
-                   "calibrated trials uncorrected) the episode test lets a magnet move the fit by ~9 uT")
 def test_a_magnet_while_learning_does_not_corrupt_the_offset(sim_iron):
     """A magnet near the sensor for 8 s, once the offset is first applied and while the fit
-    still learns, shifts the sphere by the whole field: the robust step keeps the fit on the
-    true offset. (A magnet before the fit is trusted is weighed only sample by sample.)"""
+    still learns, shifts the sphere by the whole field: the episode is left out whole and the
+    trust kept through it, so the fit stays on the true offset. (A magnet before the fit is
+    trusted is weighed only sample by sample.)"""
     magnet = (-25.0, 30.0, -20.0)  # uT, 1.0x the field
     states, clean, Sb, _ = _fit(sim_iron)
     t0 = sim_iron.log.t_s[np.flatnonzero(states == 2)[0]] + 2.0
@@ -132,6 +131,21 @@ def test_the_filter_with_the_fit_beats_the_biased_field(sim_iron):
     assert _heading_rms(off, sim_iron, 0.5, 1.0) > 5.0
     assert _heading_rms(on, sim_iron, 0.5, 1.0) < 0.2 * _heading_rms(off, sim_iron, 0.5, 1.0)
     assert on.flag("mag_iron").any()
+
+
+def test_a_disturbance_while_learning_a_calibrated_field_applies_no_offset():
+    """A calibrated magnetometer with world-fixed disturbances (20 uT for 5 s, one while the
+    fit first gathers coverage): the fit's centre moves by a few uT during it, which is no
+    evidence of an offset. Nothing is applied, so the run is the one without the fit."""
+    sim = simulate(SimConfig(duration_s=60.0, rate_hz=200.0, seed=3, lin_acc_episodes=3,
+                             mag_disturbances=2, rest_breaks=1))  # fmt: skip
+    t = sim.log.t_s
+    assert sim.mag_disturbed[(t > 5.0) & (t < 15.0)].any()  # while the fit first learns
+    states = _fit(sim)[0]
+    assert np.all(states == 1)
+    on = run_filter(sim.log, IRON)
+    assert not on.flag("mag_iron").any()
+    np.testing.assert_array_equal(on.q_wb, run_filter(sim.log, NO_IRON).q_wb)
 
 
 def test_a_calibrated_magnetometer_is_left_alone():

@@ -15,15 +15,17 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   up leaves the vertical offset unknown: it is left out, and it hardly turns the heading).
 - Trust: the offset is applied once the part of its uncertainty that turns the heading (the
   components across the body's up axis, from the accelerometer-held tilt, against the
-  horizontal field) is below mag_iron_tol. A raw field whose norm stays steady (relative
-  spread below RAW_SPREAD: calibrated, or not turning) is corrected only when the offset is
-  also certainly there (SIGNIFICANT). Until trusted, the raw field goes to the filter's
-  usual norm and dip detector.
+  horizontal field) is below mag_iron_tol, and only where the offset is certainly there
+  (SIGNIFICANT, with the evidence counted once per SIGNIFICANCE_TIME): correcting a
+  calibrated field by a noisy estimate of zero, or by what a disturbance did to the fit,
+  only adds error. Until trusted, the raw field goes to the filter's usual norm and dip
+  detector.
 - Robustness: a sample whose residual is beyond ROBUST_K times its predicted std (the fit's
   scatter and the parameters' uncertainty at that direction) enters with weight
   (ROBUST_K std / |residual|)^2; once the fit is trusted, an episode of such samples (a
   magnet near the sensor, a disturbance that changes the field's norm) is left out of the
-  fit whole (the field itself then meets the filter's norm and dip detector).
+  fit whole, and the trust is kept as it was while it lasts (the field itself then meets the
+  filter's norm and dip detector).
 """
 
 from __future__ import annotations
@@ -38,6 +40,11 @@ from esekf.kernel.jit import kernel
 # s: the residuals (soft iron, calibration errors, the motion's pattern) are correlated over
 # seconds; they count as independent once per CORR_TIME
 CORR_TIME = 5.0
+# s, the same for the question whether there is an offset at all: a magnetic disturbance
+# lasts seconds and moves the fit's centre coherently over them, so the evidence of an offset
+# counts one independent sample per this much longer time (the offset's covariance, which
+# the heading's trust and the robust weights use, keeps CORR_TIME)
+SIGNIFICANCE_TIME = 30.0
 RIDGE = 1e-4  # of Cov(u), dimensionless: a direction spread below ~1 % of the field stays at b = 0
 ROBUST_K = 3.0  # residuals beyond this many sigma are down-weighted
 EPISODE_TIME = 1.0  # s, the residuals' average that tells an episode of disturbed samples
@@ -47,10 +54,6 @@ NOISE_FLOOR = 1e-3
 # squared Mahalanobis distance of the offset from zero (3 dof) beyond which it is certainly
 # there (about 4 sigma)
 SIGNIFICANT = 25.0
-# relative spread of the raw norm below which the field counts as steady: well above the
-# noise and soft iron of a calibrated magnetometer (a few percent), below what a hard iron of
-# a fifth of the field shows while the body turns
-RAW_SPREAD = 0.1
 
 
 @kernel
@@ -77,7 +80,9 @@ def iron_solve(aux, tau):
     s2 = max(s2, NOISE_FLOOR * NOISE_FLOOR)
     n = max(1.0, min(aux[L.A_HI_T], tau) / CORR_TIME)
     Cr = m3.add_diag(C, RIDGE * tr + 1e-12)
-    d2 = 4.0 * n / s2 * m3.dot(b, m3.mv(Cr, b))  # b^T cov_b^-1 b: how far from no offset
+    # b^T cov_b^-1 b, with the longer correlation time: how far from no offset
+    ns = max(1.0, min(aux[L.A_HI_T], tau) / SIGNIFICANCE_TIME)
+    d2 = 4.0 * ns / s2 * m3.dot(b, m3.mv(Cr, b))
     return True, b, c, m3.scale(s2 / (4.0 * n), Ci), s2, d2
 
 
@@ -127,11 +132,9 @@ def iron_feed(aux, p, mag, dt):
         aux[L.A_HI_MU + i] += a * du[i]
     aux[L.A_HI_YY] = (1.0 - a) * (aux[L.A_HI_YY] + a * dy * dy)
     aux[L.A_HI_MY] += a * dy
-    # the raw norm's mean and variance, unweighted: what the untrusted field is judged by
+    # the raw norm's mean, unweighted: the horizontal field's bound in iron_correct
     a0 = max(1.0 / (n + 1.0), min(1.0, dt / tau))
-    dn = math.sqrt(y) - aux[L.A_HI_NM]
-    aux[L.A_HI_NV] = (1.0 - a0) * (aux[L.A_HI_NV] + a0 * dn * dn)
-    aux[L.A_HI_NM] += a0 * dn
+    aux[L.A_HI_NM] += a0 * (math.sqrt(y) - aux[L.A_HI_NM])
     aux[L.A_HI_N] = n + 1.0
     aux[L.A_HI_T] += dt
 
@@ -147,7 +150,6 @@ def iron_correct(aux, p, mag, up):
     r2 = c + m3.dot(b, b)
     trusted = False
     v = 0.0
-    steady = not (aux[L.A_HI_NV] > (RAW_SPREAD * aux[L.A_HI_NM]) ** 2)
     sc = aux[L.A_HI_SCALE]
     if ok and r2 > 0.0:
         mc = (mag[0] / sc - b[0], mag[1] / sc - b[1], mag[2] / sc - b[2])
@@ -159,12 +161,16 @@ def iron_correct(aux, p, mag, up):
         Su = m3.mv(Sb, up)
         v = max(0.0, (Sb[0] + Sb[4] + Sb[8]) - m3.dot(up, Su)) / max(h2, 1e-300)
         tol = p[L.P_MAG_IRON_TOL]
-        if aux[L.A_HI_OK] > 0.5:
+        if aux[L.A_HI_REJ_T] > 0.0:
+            # an episode left out of the fit: this sample's field is not the one the fit
+            # describes, so its horizontal part says nothing about the offset's trust
+            trusted = aux[L.A_HI_OK] > 0.5
+        elif aux[L.A_HI_OK] > 0.5:
             trusted = v < 4.0 * tol * tol  # hysteresis: kept until its uncertainty doubles
         else:
-            # a steady raw field is left as it is unless the fit shows an offset for sure:
-            # correcting a calibrated field by a noisy estimate of zero only adds error
-            trusted = v < tol * tol and (d2 > SIGNIFICANT or not steady)
+            # applied only where the fit shows an offset for sure: correcting a calibrated
+            # field by a noisy estimate of zero (or by a disturbance's) only adds error
+            trusted = v < tol * tol and d2 > SIGNIFICANT
     aux[L.A_HI_OK] = 1.0 if trusted else 0.0
     if trusted:
         for i in range(3):

@@ -88,7 +88,6 @@ AUX: tuple[tuple[str, int], ...] = (
     ("hi_n", 1),  # samples fed
     ("hi_t", 1),  # seconds of data fed
     ("hi_nm", 1),  # mean of the raw |u|
-    ("hi_nv", 1),  # variance of the raw |u|
     ("hi_b", 3),  # the offset last applied (field units; 0 until trusted)
     ("hi_ok", 1),  # 1 while the offset is trusted and applied
     ("hi_z", 1),  # the fit's squared normalised residual, averaged over about a second
