@@ -16,7 +16,8 @@ Entity tree (units in the names of the views; every time series is on the timeli
 - ``/bias``: gyro bias x, y, z, then bias + 3 sigma and bias - 3 sigma per axis (nine
   scalars per row), deg/s.
 - ``/mag/offset``: with the magnetometer offset's states, its estimate x, y, z and the
-  +- 3 sigma bands, as ``/bias`` (the magnetometer's unit).
+  +- 3 sigma bands, as ``/bias`` (the magnetometer's unit); with the online hard-iron fit,
+  the offset it applies (zero while it applies none).
 - ``/acc/innov`` (deg, 2 tangent-plane components), ``/acc/nis`` and ``/acc/gate``;
   ``/mag/innov`` (heading residual, deg), ``/mag/nis``, ``/mag/gate``: only on the samples
   whose update was tried (used, gated or forced). A gate is a line from the first to the
@@ -525,7 +526,8 @@ def _bias_range(results: Results, decimate: int = 1) -> tuple[float, float]:
 
 
 def _has_offset(results: Results) -> bool:
-    return results.config.mag_offset_sigma > 0 and results.mag_offset is not None
+    cfg = results.config
+    return (cfg.mag_offset_sigma > 0 or cfg.mag_iron_tau > 0) and results.mag_offset is not None
 
 
 def build_blueprint(log: ImuLog, results: Results, *, decimate: int = 1) -> rrb.Blueprint:

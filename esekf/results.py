@@ -49,8 +49,9 @@ class Results:
     elapsed_s: float = 0.0
     meta: dict[str, str] = field(default_factory=dict)
     aids: tuple[AidResults, ...] = ()
-    # the magnetometer's hard-iron offset (field unit, body axes) and its sigma per sample;
-    # zeros without the offset's states (FilterConfig.mag_offset_sigma = 0)
+    # the magnetometer's hard-iron offset (field unit, body axes) and its sigma per sample:
+    # the offset states' (FilterConfig.mag_offset_sigma > 0) or the online fit's applied one
+    # (mag_iron_tau > 0; zeros while it is not applied); zeros with neither
     mag_offset: np.ndarray | None = None
     mag_offset_sigma: np.ndarray | None = None
 
@@ -107,7 +108,7 @@ class Records:
     def for_params(cls, n: int, p: np.ndarray) -> Records:
         """Records for a run with the kernel's parameter vector ``p`` (the offset's columns
         where the kernel fills them)."""
-        return cls(n, offset=bool(p[layout.P_MAG_OFFSET_SIGMA] > 0.0))
+        return cls(n, offset=bool(p[layout.P_MAG_OFFSET_SIGMA] > 0.0 or p[layout.P_MAG_IRON_TAU] > 0.0))
 
     def store(self, i0: int, rows: np.ndarray) -> None:
         """The kernel's rows of samples i0, i0 + 1, ... (shape (m, N_REC))."""

@@ -78,6 +78,11 @@ class RunSummary:
     # the offset's states (FilterConfig.mag_offset_sigma > 0) only
     mag_offset: tuple[float, float, float] | None = None
     mag_offset_sigma: tuple[float, float, float] | None = None
+    # the online hard-iron fit (FilterConfig.mag_iron_tau > 0, 9D): True with the offset it
+    # last applied in mag_offset / mag_offset_sigma and the time it was first applied (s into
+    # the log; None: never applied)
+    mag_iron: bool = False
+    mag_iron_since_s: float | None = None
 
     def as_dict(self) -> dict:
         d = {
@@ -95,6 +100,7 @@ class RunSummary:
             "field_heading": None if self.field_heading is None else self.field_heading.as_dict(),
             "final_mag_offset": None if self.mag_offset is None else list(self.mag_offset),
             "final_mag_offset_sigma": None if self.mag_offset_sigma is None else list(self.mag_offset_sigma),
+            "mag_iron_since_s": self.mag_iron_since_s,
         }
         d["errors"] = None if self.scores is None else self.scores.as_dict()
         return d
@@ -103,10 +109,18 @@ class RunSummary:
 def summarize(log: ImuLog, results: Results, scores: Scores | None = None) -> RunSummary:
     b = np.degrees(results.bias[-1])
     s = np.degrees(results.sigma[-1, 3:6])
-    offset = sigma = None
-    if results.config.mag_offset_sigma > 0 and not is_six_d(log, results) and results.mag_offset is not None:
+    offset = sigma = since = None
+    cfg = results.config
+    nine_d = not is_six_d(log, results) and results.mag_offset is not None
+    iron = nine_d and cfg.mag_offset_sigma <= 0 and cfg.mag_iron_tau > 0
+    if nine_d and cfg.mag_offset_sigma > 0:
         offset = tuple(float(v) for v in results.mag_offset[-1])
         sigma = tuple(float(v) for v in results.mag_offset_sigma[-1])
+    applied = np.flatnonzero(results.flag("mag_iron")) if iron else ()
+    if len(applied):
+        offset = tuple(float(v) for v in results.mag_offset[applied[-1]])
+        sigma = tuple(float(v) for v in results.mag_offset_sigma[applied[-1]])
+        since = float(results.t_s[applied[0]])
     return RunSummary(
         log=str(log.source or log.name),
         samples=len(log),
@@ -123,6 +137,8 @@ def summarize(log: ImuLog, results: Results, scores: Scores | None = None) -> Ru
         field_heading=None if is_six_d(log, results) else field_heading(log),
         mag_offset=offset,
         mag_offset_sigma=sigma,
+        mag_iron=iron,
+        mag_iron_since_s=since,
     )
 
 
@@ -150,7 +166,19 @@ def format_summary(log: ImuLog, results: Results, summary: RunSummary, outputs: 
         )
         + " deg/s (final, 1 sigma)",
     ]
-    if summary.mag_offset is not None and summary.mag_offset_sigma is not None:
+    if summary.mag_iron and summary.mag_iron_since_s is None:
+        lines.append("mag iron   no hard-iron offset applied (the motion showed none for sure)")
+    elif summary.mag_iron and summary.mag_offset is not None and summary.mag_offset_sigma is not None:
+        lines.append(
+            "mag iron   "
+            + ", ".join(
+                f"{a} {v:+.3g} ± {sg:.2g}"
+                for a, v, sg in zip("xyz", summary.mag_offset, summary.mag_offset_sigma, strict=True)
+            )
+            + " (last applied, 1 sigma; the magnetometer's unit), "
+            + f"applied from {summary.mag_iron_since_s:.1f} s"
+        )
+    elif summary.mag_offset is not None and summary.mag_offset_sigma is not None:
         lines.append(
             "mag offset "
             + ", ".join(

@@ -77,6 +77,8 @@ def one_log(
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seeds first-seed .. first-seed + seeds - 1 (another range: logs not tuned on)")
     ap.add_argument("--duration", type=float, default=120.0, help="seconds per simulated log")
     ap.add_argument("--sensors", default=",".join(SENSORS), help="comma-separated names")
     ap.add_argument("--broad-trials", type=int, default=19, help="BROAD trials to add (0: none)")
@@ -104,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in [s for s in args.sensors.split(",") if s]:
         per = []
         units = "ok"
-        for seed in range(args.seeds):
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        for seed in seeds:
             log = simulate_sensor(name, args.duration, seed).log
             units = assumed_unit(log)
             per.append(one_log(log, configs))
@@ -113,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
             cal = calibrate([simulate_sensor(name, args.duration, 1000).log])
             cfgs = [c.with_overrides(**cal.filter) for c in configs]
             per = [one_log(simulate_sensor(name, args.duration, seed).log, cfgs, cal.sensor)
-                   for seed in range(args.seeds)]
+                   for seed in seeds]
             add(f"{name}, calibrated", units, per)
         print(f"{name}: done", file=sys.stderr, flush=True)
     if args.broad_trials > 0:

@@ -172,8 +172,9 @@ def iron_correct(aux, p, mag, up):
             # field by a noisy estimate of zero (or by a disturbance's) only adds error
             trusted = v < tol * tol and d2 > SIGNIFICANT
     aux[L.A_HI_OK] = 1.0 if trusted else 0.0
+    for i in range(3):
+        aux[L.A_HI_B + i] = b[i] * sc if trusted else 0.0
+        aux[L.A_HI_B_VAR + i] = Sb[4 * i] * sc * sc if trusted else 0.0
     if trusted:
-        for i in range(3):
-            aux[L.A_HI_B + i] = b[i] * sc
         return 2, (mag[0] - b[0] * sc, mag[1] - b[1] * sc, mag[2] - b[2] * sc), v
     return 1, mag, 0.0

@@ -88,10 +88,11 @@ AUX: tuple[tuple[str, int], ...] = (
     ("hi_n", 1),  # samples fed
     ("hi_t", 1),  # seconds of data fed
     ("hi_nm", 1),  # mean of the raw |u|
-    ("hi_b", 3),  # the offset last applied (field units; 0 until trusted)
+    ("hi_b", 3),  # the offset applied (field units; 0 while it is not)
     ("hi_ok", 1),  # 1 while the offset is trusted and applied
     ("hi_z", 1),  # the fit's squared normalised residual, averaged over about a second
     ("hi_rej_t", 1),  # time of the current episode of samples off the trusted fit
+    ("hi_b_var", 3),  # the applied offset's variances (field units squared; 0 while not applied)
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------
@@ -103,8 +104,10 @@ RECORD: tuple[tuple[str, int], ...] = (
     ("mag_norm_dev", 1),  # |m| / reference - 1
     ("mag_dip_dev", 1),  # dip - reference dip (rad)
     ("acc_var", 1),  # effective accelerometer direction variance used (rad^2)
-    ("mag_offset", 3),  # hard-iron offset estimate after the step (0 without offset states)
-    ("mag_offset_var", 3),  # its variances (the diagonal of cov(do, do))
+    # hard-iron offset after the step: the offset states' estimate, or the online fit's applied
+    # offset (0 with neither, or while the fit's is not applied)
+    ("mag_offset", 3),
+    ("mag_offset_var", 3),  # its variances (the diagonal of cov(do, do), or of the fit's)
 )
 
 # -- per aiding stream: its parameters (from AidArrays) and its state --------------------------

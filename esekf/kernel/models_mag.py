@@ -280,8 +280,13 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
 
 @kernel
 def record_offset(aux, rec, p):
-    """The offset estimate and its variances into this step's record (after P is stored)."""
+    """The offset estimate and its variances into this step's record (after P is stored):
+    the offset states', or the online hard-iron fit's applied offset."""
     if p[L.P_MAG_OFFSET_SIGMA] > 0.0:
         for i in range(3):
             rec[L.R_MAG_OFFSET + i] = aux[L.A_MO + i]
             rec[L.R_MAG_OFFSET_VAR + i] = aux[L.A_P_OO + 4 * i]
+    elif p[L.P_MAG_IRON_TAU] > 0.0:
+        for i in range(3):
+            rec[L.R_MAG_OFFSET + i] = aux[L.A_HI_B + i]
+            rec[L.R_MAG_OFFSET_VAR + i] = aux[L.A_HI_B_VAR + i]
