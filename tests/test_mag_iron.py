@@ -19,7 +19,6 @@ from esekf.kernel import layout as L
 from esekf.kernel.hardiron import iron_correct, iron_feed, iron_solve
 from esekf.metrics import error_angles_deg
 from esekf.run import run_filter
-from esekf.sim_sensors import simulate_sensor
 from esekf.simulate import MAG_UNITS, SimConfig, simulate
 
 NORM = 45.0  # uT, the simulator's default Earth field
@@ -73,22 +72,6 @@ def test_fit_converges_to_the_true_offset_within_its_own_sigma(sim_iron):
     assert np.all(states[first:] == 2)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_an_offset_larger_than_the_field_is_applied_within_seconds_of_turning(seed):
-    """A phone: 50 Hz, noisy, soft iron, a hard iron of 1.5 fields in a weak one (25 uT). The
-    raw field's heading is tens of degrees off, so a correction certainly smaller in error
-    than that is applied at once, before its uncertainty meets mag_iron_tol (which takes
-    the motion 5 to 10 s longer); the fit still ends on the true offset."""
-    sim = simulate_sensor("phone-50hz-mG", 30.0, seed)
-    states, b, Sb, _ = _fit(sim)
-    t = sim.log.t_s
-    first = t[np.flatnonzero(states == 2)[0]]
-    assert sim.config.rest_start_s < first < sim.config.rest_start_s + 3.0
-    truth = np.asarray(sim.config.mag_hard_iron_ut) * MAG_UNITS["mG"]
-    norm = sim.config.mag_norm * MAG_UNITS["mG"]
-    assert np.all(np.abs(b - truth) < 3.0 * np.sqrt(np.diag(Sb)) + 0.1 * norm), (b, truth)
-
-
 def test_no_rotation_no_offset_applied():
     """At a fixed attitude the samples fill a point, not a sphere: nothing says where its
     centre is, so the raw field is used as it is (and it is steady), never 'corrected'."""
@@ -115,9 +98,9 @@ def _with_magnet(sim, t0: float, t1: float, offset_ut) -> np.ndarray:
 def test_a_magnet_while_learning_does_not_corrupt_the_offset(sim_iron, hard_iron):
     """A magnet near the sensor for 8 s, once the offset is first applied and while the fit
     still learns, shifts the sphere by the whole field: the episode is left out whole and the
-    trust kept through it, so the fit stays on the true offset. (A magnet before the fit is
-    trusted is weighed only sample by sample.) The smaller offset is applied at
-    mag_iron_tol, where the disturbed field's horizontal part alone would drop the trust."""
+    trust kept through it (the disturbed field's horizontal part alone would drop it), so the
+    fit stays on the true offset. (A magnet before the fit is trusted is weighed only sample
+    by sample.)"""
     sim = sim_iron if hard_iron == HARD_IRON else simulate(
         SimConfig(duration_s=60.0, seed=1, mag_hard_iron_ut=hard_iron))
     magnet = (-25.0, 30.0, -20.0)  # uT, 1.0x the field

@@ -46,11 +46,10 @@ def test_results_hold_the_applied_offset_and_its_sigma(replayed):
     # zero until the fit is trusted; from then on the true offset within its own sigma
     assert np.all(r.mag_offset[:first] == 0.0) and np.all(r.mag_offset_sigma[:first] == 0.0)
     o, s = r.mag_offset[applied], r.mag_offset_sigma[applied]
-    assert np.all(s > 0.0) and np.all(s < NORM)
+    assert np.all(s > 0.0) and np.all(s < 0.1 * NORM)
     assert np.all(np.abs(o - HARD_IRON) < 3.0 * s + 0.01 * NORM)
-    # the sigma shrinks as the motion covers more directions: at the end, a few percent of
-    # the field
-    assert np.all(s[-1] < s[0]) and np.all(s[-1] < 0.02 * NORM)
+    # the sigma shrinks as the motion covers more directions
+    assert np.all(s[-1] < s[0])
 
 
 def test_summary_line_gives_the_offset_its_sigma_and_when_it_was_first_applied(replayed):

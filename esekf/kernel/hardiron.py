@@ -15,9 +15,7 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   up leaves the vertical offset unknown: it is left out, and it hardly turns the heading).
 - Trust: the offset is applied once the part of its uncertainty that turns the heading (the
   components across the body's up axis, from the accelerometer-held tilt, against the
-  horizontal field) is below mag_iron_tol (or below TURN_MARGIN times the turn the raw
-  field's offset makes, where that is more: a correction that is certainly better than none),
-  and only where the offset is certainly there
+  horizontal field) is below mag_iron_tol, and only where the offset is certainly there
   (SIGNIFICANT, with the evidence counted once per SIGNIFICANCE_TIME): correcting a
   calibrated field by a noisy estimate of zero, or by what a disturbance did to the fit,
   only adds error. Until trusted, the raw field goes to the filter's usual norm and dip
@@ -26,7 +24,8 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   scatter and the parameters' uncertainty at that direction) enters with weight
   (ROBUST_K std / |residual|)^2; once the fit is trusted, an episode of such samples (a
   magnet near the sensor, a disturbance that changes the field's norm) is left out of the
-  fit whole (the field itself then meets the filter's norm and dip detector).
+  fit whole, and the trust is kept as it was while it lasts (the field itself then meets the
+  filter's norm and dip detector).
 """
 
 from __future__ import annotations
@@ -55,10 +54,6 @@ NOISE_FLOOR = 1e-3
 # squared Mahalanobis distance of the offset from zero (3 dof) beyond which it is certainly
 # there (about 4 sigma)
 SIGNIFICANT = 25.0
-# an offset that turns the heading is applied once its uncertainty across up is below this
-# fraction of the turn, though above mag_iron_tol; never above MAX_TOL (rad of heading, 1 sigma)
-TURN_MARGIN = 0.25
-MAX_TOL = 0.5
 
 
 @kernel
@@ -165,19 +160,17 @@ def iron_correct(aux, p, mag, up):
         h2 = min(r2, aux[L.A_HI_NM] ** 2) * (1.0 - mu * mu / max(m3.dot(mc, mc), 1e-300))
         Su = m3.mv(Sb, up)
         v = max(0.0, (Sb[0] + Sb[4] + Sb[8]) - m3.dot(up, Su)) / max(h2, 1e-300)
-        # the heading turn the raw field makes (the offset across up against the horizontal
-        # field): a correction whose own error is a fraction TURN_MARGIN of it is better than
-        # none, whatever mag_iron_tol says (a phone's offset of 1.5 fields turns it by tens of
-        # degrees while the fit would wait seconds more for its tolerance)
-        bu = m3.dot(b, up)
-        turn2 = max(0.0, m3.dot(b, b) - bu * bu) / max(h2, 1e-300)
-        tol2 = max(p[L.P_MAG_IRON_TOL] ** 2, min(turn2 * TURN_MARGIN * TURN_MARGIN, MAX_TOL * MAX_TOL))
-        if aux[L.A_HI_OK] > 0.5:
-            trusted = v < 4.0 * tol2  # hysteresis: kept until its uncertainty doubles
+        tol = p[L.P_MAG_IRON_TOL]
+        if aux[L.A_HI_REJ_T] > 0.0:
+            # an episode left out of the fit: this sample's field is not the one the fit
+            # describes, so its horizontal part says nothing about the offset's trust
+            trusted = aux[L.A_HI_OK] > 0.5
+        elif aux[L.A_HI_OK] > 0.5:
+            trusted = v < 4.0 * tol * tol  # hysteresis: kept until its uncertainty doubles
         else:
             # applied only where the fit shows an offset for sure: correcting a calibrated
             # field by a noisy estimate of zero (or by a disturbance's) only adds error
-            trusted = v < tol2 and d2 > SIGNIFICANT
+            trusted = v < tol * tol and d2 > SIGNIFICANT
     aux[L.A_HI_OK] = 1.0 if trusted else 0.0
     for i in range(3):
         aux[L.A_HI_B + i] = b[i] * sc if trusted else 0.0
