@@ -137,12 +137,11 @@ class FilterConfig:
     mag_offset_coverage: float = 0.0
     # s, forgetting time of the online hard-iron estimate (a sphere fit of the raw field that
     # never looks at the attitude, esekf.kernel.hardiron); 0: off. Minutes (300 s): a hard
-    # iron is fixed to the board, so the fit may keep what the motion showed long ago. Off
-    # by default: on a calibrated magnetometer, a disturbance while the fit first gathers
-    # coverage can be taken for an offset, and applying it turns the heading by degrees.
-    # Not used with the offset's error states (mag_offset_sigma > 0), which then take the
-    # hard iron
-    mag_iron_tau: float = 0.0
+    # iron is fixed to the board, so the fit may keep what the motion showed long ago. A
+    # calibrated magnetometer is left as it is (the fit applies an offset only where the
+    # motion shows one for sure). Not used with the offset's error states
+    # (mag_offset_sigma > 0), which then take the hard iron
+    mag_iron_tau: float = 300.0
     # the offset is applied once its uncertainty across the up axis (1 sigma) is below this
     # fraction of the horizontal field (0.1: about 6 deg of heading); the filter then takes
     # that uncertainty as extra magnetometer noise

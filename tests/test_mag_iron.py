@@ -24,7 +24,7 @@ from esekf.simulate import MAG_UNITS, SimConfig, simulate
 NORM = 45.0  # uT, the simulator's default Earth field
 HARD_IRON = (30.0, -20.0, 15.0)  # uT: the raw heading is tens of degrees off
 NO_IRON = FilterConfig(mag_iron_tau=0.0)
-IRON = load_config("raw-mag")  # the shipped profile that turns the fit on
+IRON = FilterConfig(mag_iron_tau=300.0)  # the fit on (as the defaults ship it)
 
 
 def _fit(sim, cfg=None, mag=None):
@@ -167,3 +167,9 @@ def test_step_api_gives_the_whole_log_run_with_the_fit(sim_iron):
     whole = run_filter(log, IRON)
     assert whole.flag("mag_iron").any()
     np.testing.assert_array_equal(step_attitudes(log, IRON), whole.q_wb)
+
+
+def test_the_raw_mag_profile_is_the_defaults():
+    """The fit ships on; the profile that turned it on before is kept as an alias of them."""
+    assert FilterConfig().mag_iron_tau > 0.0
+    assert load_config("raw-mag") == FilterConfig()

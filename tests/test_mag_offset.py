@@ -78,8 +78,9 @@ def test_states_do_not_hurt_a_calibrated_magnetometer(sim_clean):
 
 def test_off_records_nothing_and_ignores_the_random_walk(sim_iron):
     """mag_offset_sigma = 0: no offset states; their random walk alone changes nothing."""
-    a = run_filter(sim_iron.log, FilterConfig(), store_cov=True)
-    b = run_filter(sim_iron.log, FilterConfig(mag_offset_rw=0.01), store_cov=True)
+    # the online hard-iron fit off too: it fills the same record fields
+    a = run_filter(sim_iron.log, FilterConfig(mag_iron_tau=0.0), store_cov=True)
+    b = run_filter(sim_iron.log, FilterConfig(mag_iron_tau=0.0, mag_offset_rw=0.01), store_cov=True)
     assert np.array_equal(a.q_wb, b.q_wb) and np.array_equal(a.cov, b.cov)
     assert not np.any(a.mag_offset) and not np.any(a.mag_offset_sigma)
     assert a.cov.shape[1:] == (6, 6)
@@ -153,7 +154,7 @@ def test_summary_and_rerun_show_the_offset_with_its_sigma(sim_iron):
     o = series["/mag/offset"].values
     assert o.shape == (len(log), 9)
     np.testing.assert_allclose(o[:, 3:6] - o[:, 0:3], 3.0 * on.mag_offset_sigma)
-    off = run_filter(log, FilterConfig())
+    off = run_filter(log, FilterConfig(mag_iron_tau=0.0))  # neither the states nor the fit
     assert summarize(log, off).mag_offset is None
     assert "/mag/offset" not in {x.entity for x in build_series(log, off)}
 
