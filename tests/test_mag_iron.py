@@ -24,7 +24,7 @@ from esekf.simulate import MAG_UNITS, SimConfig, simulate
 NORM = 45.0  # uT, the simulator's default Earth field
 HARD_IRON = (30.0, -20.0, 15.0)  # uT: the raw heading is tens of degrees off
 NO_IRON = FilterConfig(mag_iron_tau=0.0)
-IRON = load_config("raw-mag")  # the shipped profile that turns the fit on
+IRON = FilterConfig(mag_iron_tau=300.0)  # the fit on (as the defaults ship it)
 
 
 def _fit(sim, cfg=None, mag=None):
@@ -94,20 +94,23 @@ def _with_magnet(sim, t0: float, t1: float, offset_ut) -> np.ndarray:
     return mag
 
 
-@pytest.mark.xfail(strict=True, reason="known weakness: with CORR_TIME = 5 s (what keeps BROAD's "
-                   "calibrated trials uncorrected) the episode test lets a magnet move the fit by ~9 uT")
-def test_a_magnet_while_learning_does_not_corrupt_the_offset(sim_iron):
+@pytest.mark.parametrize("hard_iron", [HARD_IRON, (10.0, -8.0, 6.0)])
+def test_a_magnet_while_learning_does_not_corrupt_the_offset(sim_iron, hard_iron):
     """A magnet near the sensor for 8 s, once the offset is first applied and while the fit
-    still learns, shifts the sphere by the whole field: the robust step keeps the fit on the
-    true offset. (A magnet before the fit is trusted is weighed only sample by sample.)"""
+    still learns, shifts the sphere by the whole field: the episode is left out whole and the
+    trust kept through it (the disturbed field's horizontal part alone would drop it), so the
+    fit stays on the true offset. (A magnet before the fit is trusted is weighed only sample
+    by sample.)"""
+    sim = sim_iron if hard_iron == HARD_IRON else simulate(
+        SimConfig(duration_s=60.0, seed=1, mag_hard_iron_ut=hard_iron))
     magnet = (-25.0, 30.0, -20.0)  # uT, 1.0x the field
-    states, clean, Sb, _ = _fit(sim_iron)
-    t0 = sim_iron.log.t_s[np.flatnonzero(states == 2)[0]] + 2.0
+    states, clean, Sb, _ = _fit(sim)
+    t0 = sim.log.t_s[np.flatnonzero(states == 2)[0]] + 2.0
     assert t0 + 8.0 < 40.0  # learning goes on to the end of the 60 s
-    _, b, _, _ = _fit(sim_iron, mag=_with_magnet(sim_iron, t0, t0 + 8.0, magnet))
+    _, b, _, _ = _fit(sim, mag=_with_magnet(sim, t0, t0 + 8.0, magnet))
     # unweighted, the centre moves by several uT (the magnet's share of the samples)
     assert np.linalg.norm(b - clean) < 0.03 * NORM, (b, clean)
-    assert np.all(np.abs(b - HARD_IRON) < 3.0 * np.sqrt(np.diag(Sb)) + 0.03 * NORM)
+    assert np.all(np.abs(b - hard_iron) < 3.0 * np.sqrt(np.diag(Sb)) + 0.03 * NORM)
 
 
 @pytest.mark.parametrize("unit", ["au", "G", "mG", "T"])
@@ -134,6 +137,21 @@ def test_the_filter_with_the_fit_beats_the_biased_field(sim_iron):
     assert on.flag("mag_iron").any()
 
 
+def test_a_disturbance_while_learning_a_calibrated_field_applies_no_offset():
+    """A calibrated magnetometer with world-fixed disturbances (20 uT for 5 s, one while the
+    fit first gathers coverage): the fit's centre moves by a few uT during it, which is no
+    evidence of an offset. Nothing is applied, so the run is the one without the fit."""
+    sim = simulate(SimConfig(duration_s=60.0, rate_hz=200.0, seed=3, lin_acc_episodes=3,
+                             mag_disturbances=2, rest_breaks=1))  # fmt: skip
+    t = sim.log.t_s
+    assert sim.mag_disturbed[(t > 5.0) & (t < 15.0)].any()  # while the fit first learns
+    states = _fit(sim)[0]
+    assert np.all(states == 1)
+    on = run_filter(sim.log, IRON)
+    assert not on.flag("mag_iron").any()
+    np.testing.assert_array_equal(on.q_wb, run_filter(sim.log, NO_IRON).q_wb)
+
+
 def test_a_calibrated_magnetometer_is_left_alone():
     """Without hard iron the fit finds no offset for sure, so it applies none: the run is the
     one without the fit."""
@@ -149,3 +167,9 @@ def test_step_api_gives_the_whole_log_run_with_the_fit(sim_iron):
     whole = run_filter(log, IRON)
     assert whole.flag("mag_iron").any()
     np.testing.assert_array_equal(step_attitudes(log, IRON), whole.q_wb)
+
+
+def test_the_raw_mag_profile_is_the_defaults():
+    """The fit ships on; the profile that turned it on before is kept as an alias of them."""
+    assert FilterConfig().mag_iron_tau > 0.0
+    assert load_config("raw-mag") == FilterConfig()
