@@ -82,9 +82,9 @@ def is_cached(dispatcher: object) -> bool | None:
         return None
 
 
-def _calls(smoother: bool) -> list[tuple[object, tuple]]:
+def _calls(smoother: bool, csv: bool = False) -> list[tuple[object, tuple]]:
     """The compiled functions a run calls, each with arguments of the run's types and no
-    samples (a call over nothing only loads or compiles)."""
+    samples (a call over nothing only loads or compiles); csv: also the CSV writer's."""
     from esekf.config import FilterConfig
     from esekf.kernel import layout
     from esekf.kernel.loop import new_state, no_aids, run_log, run_log_recording
@@ -110,15 +110,22 @@ def _calls(smoother: bool) -> list[tuple[object, tuple]]:
             (_fuse, (z(4), z(3), z(6, 6), z(4), z(3), z(6, 6), False, z(4), z(3), z(6, 6))),
             (_with_heading_of, (z(4), z(4), z(4))),
         ]
+    if csv:
+        from esekf.writers import csv_format
+
+        calls.append((csv_format._format, csv_format.arguments(z(1), np.zeros(1, dtype=np.bool_))))
     return calls
 
 
-def load(*, smoother: bool = False, enabled: bool = True, stream: TextIO | None = None) -> None:
+def load(
+    *, smoother: bool = False, csv: bool = False, enabled: bool = True, stream: TextIO | None = None
+) -> None:
     """Load (or compile) what a filter run needs, saying so on stream (default stderr; a
     terminal only, as the progress bars) when it compiles. smoother: also what
-    esekf.smoother.smooth needs. enabled: False for --quiet."""
+    esekf.smoother.smooth needs; csv: also what writing estimates to CSV needs. enabled:
+    False for --quiet."""
     stream = stream if stream is not None else sys.stderr
-    calls = _calls(smoother)
+    calls = _calls(smoother, csv=csv)
     show = enabled and is_terminal(stream)
 
     def notice() -> None:

@@ -131,7 +131,7 @@ def _child_replay(log_path: str, out_dir: str) -> None:
     import esekf.kernel.loop  # noqa: F401
     from esekf import compiled
 
-    calls = compiled._calls(smoother=False)
+    calls = compiled._calls(smoother=False, csv=True)
     mark("import the kernel (declarations)")
     compiled.prepare()
     mark("numba's set-up (esekf.compiled.prepare)")

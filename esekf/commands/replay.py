@@ -201,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
 
     log = read_one(log_path, args)
     aids, aid_toml = log_aids(args, log)
-    load(smoother=args.smooth, enabled=not args.quiet)
+    csv = any(o.suffix.lower() == ".csv" for o in outs)
+    load(smoother=args.smooth, csv=csv, enabled=not args.quiet)
     if args.smooth:
         from esekf.smoother import smooth
 

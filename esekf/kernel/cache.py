@@ -31,8 +31,8 @@ import numba
 PACKAGE = Path(os.path.abspath(__file__)).parents[1]
 # Every module of the package with cache=True functions, and everything their compiled code
 # reads: the kernel (a folder: all its .py files, since loop.py inlines the rest), and the
-# two modules outside it.
-SOURCES = ("kernel", "smoother.py", "mag_delay.py")
+# modules outside it.
+SOURCES = ("kernel", "smoother.py", "mag_delay.py", "writers/csv_format.py")
 
 
 @functools.cache

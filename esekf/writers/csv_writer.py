@@ -22,6 +22,7 @@ import numpy as np
 
 from esekf.errors import LogError
 from esekf.writers.atomic import atomic_outputs
+from esekf.writers.csv_format import format_rows
 
 __all__ = ["BASE_COLUMNS", "config_sidecar_path", "read_estimates_csv", "write_estimates_csv"]
 
@@ -79,21 +80,21 @@ def write_estimates_csv(
         names.append(name)
         arrays.append(a)
 
-    # One %-format per chunk of rows: the formatting runs in C, not row by row in Python.
-    # The table is built a chunk at a time, so writing needs no copy of the columns.
-    row_fmt = ",".join("%d" if i else "%.17g" for i in is_int) + "\n"
+    # The table is built and formatted a chunk of rows at a time, so writing needs no copy
+    # of the columns; the text comes from compiled code (esekf.writers.csv_format).
+    ints = np.array(is_int)
     block = np.empty((min(n, _CHUNK_ROWS), len(names)))
     sidecar = config_sidecar_path(path)
     with atomic_outputs([path, sidecar]) as (tmp, tmp_sidecar):
-        with tmp.open("w", encoding="ascii", newline="") as f:
-            f.write(",".join(names) + "\n")
+        with tmp.open("wb") as f:
+            f.write((",".join(names) + "\n").encode("ascii"))
             for start in range(0, n, _CHUNK_ROWS):
                 rows = block[: min(_CHUNK_ROWS, n - start)]
                 for j, a in enumerate(arrays):
                     rows[:, j] = a[start : start + rows.shape[0]]
                 if t_scale != 1.0:
                     rows[:, 0] *= t_scale
-                f.write((row_fmt * rows.shape[0]) % tuple(rows.ravel().tolist()))
+                f.write(format_rows(rows, ints))
         if config_toml is not None:
             text = config_toml if config_toml.endswith("\n") else config_toml + "\n"
             tmp_sidecar.write_text(text, encoding="utf-8")
@@ -119,8 +120,11 @@ def read_estimates_csv(path: str | Path) -> dict[str, np.ndarray]:
         raise LogError("file is empty", path=src)
     names = [c.strip() for c in header.split(",")]
     if tuple(names[:5]) != BASE_COLUMNS:
-        raise LogError(f"not an estimates CSV: the header starts {','.join(names[:5])!r}, "
-                       f"expected {','.join(BASE_COLUMNS)!r}", path=src)
+        raise LogError(
+            f"not an estimates CSV: the header starts {','.join(names[:5])!r}, "
+            f"expected {','.join(BASE_COLUMNS)!r}",
+            path=src,
+        )
     if len(set(names)) != len(names):
         raise LogError("the header names a column twice", path=src)
     try:
