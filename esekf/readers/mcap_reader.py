@@ -36,9 +36,9 @@ from esekf.readers import ReadOptions
 from esekf.readers.align import align_mag
 from esekf.readers.cdr_imu import FixedLayout, decode_fixed, flatten_ros1, flatten_ros2
 from esekf.readers.mcap_decode import FallbackDecoder
-from esekf.readers.mcap_records import McapFile
+from esekf.readers.mcap_records import Batch, McapFile
 from esekf.readers.mcap_topics import TopicInfo, choose_topics, list_topics
-from esekf.readers.mcap_truth import read_truth
+from esekf.readers.mcap_truth import choose_truth, read_truth
 from esekf.validate import MAG_UNIT_TESLA, check_tesla, find_bad_stamps
 
 __all__ = ["TopicData", "read_mcap", "read_topic"]
@@ -152,6 +152,125 @@ def read_topic(mf: McapFile, info: TopicInfo, path: str, *, threads: int | None 
 
     Columns in ``_COUNTED`` are reduced to a count (in ``TopicData.counted``).
     """
+    got = read_topics(mf, [info], path, threads=threads)[0]
+    if isinstance(got, LogError):
+        raise got
+    return got
+
+
+def read_topics(
+    mf: McapFile, infos: list[TopicInfo], path: str, *, threads: int | None = None
+) -> list[TopicData | LogError]:
+    """:func:`read_topic` of each of infos in one pass over the file, so that each chunk is
+    decompressed and checked once, not once per topic; for each, its TopicData or the
+    LogError that stopped its decoding (the other topics go on). Errors of the file itself
+    (a corrupt chunk) are raised."""
+    readers: list[_TopicReader | LogError] = []
+    for info in infos:
+        try:
+            readers.append(_TopicReader(mf, info, path))
+        except LogError as e:
+            readers.append(e)
+    live = [r for r in readers if isinstance(r, _TopicReader)]
+    want = sorted({c for r in live for c in r.info.channel_ids})
+
+    def job(batch: Batch) -> list[_Part | LogError | None]:
+        if len(live) == 1:
+            subs: list[Batch | None] = [batch]
+        else:
+            chan = batch.head["channel"]
+            subs = []
+            for r in live:
+                sel = np.isin(chan, r.info.channel_ids)
+                if not sel.any():
+                    subs.append(None)
+                else:
+                    subs.append(
+                        batch
+                        if sel.all()
+                        else Batch(batch.buf, batch.rec_pos[sel], batch.head[sel], batch.where)
+                    )
+        parts: list[_Part | LogError | None] = []
+        for r, sub in zip(live, subs, strict=True):
+            try:
+                parts.append(None if sub is None else r.decode(sub))
+            except LogError as e:
+                parts.append(e)
+        return parts
+
+    if live:
+        for parts in mf.map_batches(want, job, threads=threads):
+            for r, part in zip(live, parts, strict=True):
+                if part is not None and r.error is None:
+                    r.add(part)
+    return [r if isinstance(r, LogError) else r.result() for r in readers]
+
+
+class _TopicReader:
+    """One topic's decoding (:meth:`decode`, on any thread) and its columns as the batches'
+    parts arrive in file order (:meth:`add`; then :meth:`result`)."""
+
+    def __init__(self, mf: McapFile, info: TopicInfo, path: str) -> None:
+        self.info = info
+        self.path = path
+        self.error: LogError | None = None
+        self.decode, self._fm = _decoder(mf, info, path)
+        fm = self._fm
+        # Presized from the indexes, never from the Statistics record, whose counts are unchecked.
+        self.out = _Columns(fm, mf.expected_count(info.channel_ids) or 4096)
+        self.frame_ids: list[str] = []
+        self.frame_index: dict[str, int] = {}
+        self.n_fast = self.n_slow = 0
+        self.used: set[str] = set()
+        self.counted: dict[str, int] = {}
+
+    def add(self, part: _Part | LogError) -> None:
+        info, out = self.info, self.out
+        if isinstance(part, LogError):
+            e = part
+            if e.index is not None and e.topic == info.topic:
+                e = LogError(e.problem, path=self.path, topic=info.topic, index=out.n + e.index, hint=e.hint)
+            self.error = e
+            return
+        remap = np.empty(len(part.frames), np.int64)
+        for j, s in enumerate(part.frames):
+            if s not in self.frame_index:
+                self.frame_index[s] = len(self.frame_ids)
+                self.frame_ids.append(s)
+            remap[j] = self.frame_index[s]
+        out.append(part, remap)
+        self.n_fast += part.n_fast
+        self.n_slow += part.n_slow
+        self.used |= part.decoders
+        for k, v in part.counted.items():
+            self.counted[k] = self.counted.get(k, 0) + v
+
+    def result(self) -> TopicData | LogError:
+        if self.error is not None:
+            return self.error
+        fm, out, info, frame_ids = self._fm, self.out, self.info, self.frame_ids
+        _log_time_order(out)
+        frame_order = frame_ids
+        if len(frame_ids) > 1:
+            # Distinct frame ids in order of first appearance in the topic.
+            first = np.unique(out.get("frame"), return_index=True)
+            frame_order = [frame_ids[i] for i in first[0][np.argsort(first[1])]]
+        cols = {name: out.get("c:" + name) for name in fm.columns if name not in _COUNTED}
+        return TopicData(
+            info.topic,
+            out.get("log_time"),
+            out.get("stamp") if fm.stamp else None,
+            cols,
+            frame_order,
+            self.n_fast,
+            self.n_slow,
+            self.used,
+            self.counted,
+        )
+
+
+def _decoder(mf: McapFile, info: TopicInfo, path: str):
+    """The topic's batch decoder (a batch of its channels' messages -> _Part) and FieldMap."""
     fm = info.fields
     assert fm is not None
     paths = fm.paths
@@ -270,51 +389,7 @@ def read_topic(mf: McapFile, info: TopicInfo, path: str, *, threads: int | None 
         assert values is not None
         return finish(batch, values, frames, fidx, n_fast, n_slow, used)
 
-    # Presized from the indexes, never from the Statistics record, whose counts are unchecked.
-    out = _Columns(fm, mf.expected_count(info.channel_ids) or 4096)
-    frame_ids: list[str] = []
-    frame_index: dict[str, int] = {}
-    n_fast = n_slow = 0
-    used: set[str] = set()
-    counted: dict[str, int] = {}
-    try:
-        for part in mf.map_batches(info.channel_ids, decode, threads=threads):
-            remap = np.empty(len(part.frames), np.int64)
-            for j, s in enumerate(part.frames):
-                if s not in frame_index:
-                    frame_index[s] = len(frame_ids)
-                    frame_ids.append(s)
-                remap[j] = frame_index[s]
-            out.append(part, remap)
-            n_fast += part.n_fast
-            n_slow += part.n_slow
-            used |= part.decoders
-            for k, v in part.counted.items():
-                counted[k] = counted.get(k, 0) + v
-    except LogError as e:
-        if e.index is not None and e.topic == info.topic:
-            raise LogError(
-                e.problem, path=path, topic=info.topic, index=out.n + e.index, hint=e.hint
-            ) from None
-        raise
-    _log_time_order(out)
-    frame_order = frame_ids
-    if len(frame_ids) > 1:
-        # Distinct frame ids in order of first appearance in the topic.
-        first = np.unique(out.get("frame"), return_index=True)
-        frame_order = [frame_ids[i] for i in first[0][np.argsort(first[1])]]
-    cols = {name: out.get("c:" + name) for name in fm.columns if name not in _COUNTED}
-    return TopicData(
-        info.topic,
-        out.get("log_time"),
-        out.get("stamp") if fm.stamp else None,
-        cols,
-        frame_order,
-        n_fast,
-        n_slow,
-        used,
-        counted,
-    )
+    return decode, fm
 
 
 def _log_time_order(out: _Columns) -> None:
@@ -442,19 +517,35 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         choice = choose_topics(topics, options, src)
         notes["format"] = f"MCAP, profile {mf.profile or '(none)'}, written by {mf.library or '(unknown)'}"
         notes["index"] = mf.index_note
-        imu = read_topic(mf, choice.imu, src)
-        mag = read_topic(mf, choice.mag, src) if choice.mag else None
+        # The topics in one pass over the file; each one's errors are raised where it was read.
+        truth_choice = choose_truth(mf, choice)
+        wanted = [choice.imu, *(i for i in (choice.mag, truth_choice[0], choice.movement) if i is not None)]
+        infos = [i for k, i in enumerate(wanted) if all(i is not j for j in wanted[:k])]
+        decoded = read_topics(mf, infos, src)
+
+        def read_once(mf: McapFile, info: TopicInfo, src: str) -> TopicData:
+            got = next((d for i, d in zip(infos, decoded, strict=True) if i is info), None)
+            if got is None:
+                return read_topic(mf, info, src)
+            if isinstance(got, LogError):
+                raise got
+            return got
+
+        imu = read_once(mf, choice.imu, src)
+        mag = read_once(mf, choice.mag, src) if choice.mag else None
         truth = read_truth(
             mf,
             choice,
-            read_topic,
+            read_once,
             lambda d: _times(d, options, notes, src),
             imu.times(options.stamp),
             options.repair,
             repairs,
             src,
+            chosen=truth_choice,
         )
-        movement = read_topic(mf, choice.movement, src) if choice.movement else None
+        movement = read_once(mf, choice.movement, src) if choice.movement else None
+        decoded.clear()  # what is not kept (a truth left out) goes now
         read = [(choice.imu, imu)] + [
             (i, d)
             for i, d in ((choice.mag, mag), (truth.topic, truth.data), (choice.movement, movement))
@@ -554,4 +645,3 @@ def read_mcap(path: str | Path, options: ReadOptions | None = None) -> ImuLog:
         notices=tuple(notices),
         remarks=(truth.notice,) if truth.notice else (),
     )
-

@@ -87,13 +87,16 @@ def read_truth(
     repair: bool,
     repairs: list[Repair],
     src: str,
+    *,
+    chosen: tuple[TopicInfo | None, TruthPick | None] | None = None,
 ) -> TruthOutcome:
     """The ground truth of the file: the named topic (whose problems are errors, or repairs
     on request) or the one plausible reference, which any doubt leaves out with a notice.
 
-    ``read`` decodes a topic's messages, ``times`` gives their stamps (header or log time).
+    ``read`` decodes a topic's messages, ``times`` gives their stamps (header or log time);
+    ``chosen``: what :func:`choose_truth` gave, where the caller has asked it already.
     """
-    info, pick = choose_truth(mf, choice)
+    info, pick = chosen if chosen is not None else choose_truth(mf, choice)
     if info is None:
         return TruthOutcome(None, None, pick.why if pick else None, pick.notice if pick else None)
     if pick is None:
