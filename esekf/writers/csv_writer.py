@@ -22,7 +22,6 @@ import numpy as np
 
 from esekf.errors import LogError
 from esekf.writers.atomic import atomic_outputs
-from esekf.writers.csv_format import format_rows
 
 __all__ = ["BASE_COLUMNS", "config_sidecar_path", "read_estimates_csv", "write_estimates_csv"]
 
@@ -81,7 +80,10 @@ def write_estimates_csv(
         arrays.append(a)
 
     # The table is built and formatted a chunk of rows at a time, so writing needs no copy
-    # of the columns; the text comes from compiled code (esekf.writers.csv_format).
+    # of the columns; the text comes from compiled code (imported here: reading estimates,
+    # or naming the sidecar, needs no numba).
+    from esekf.writers.csv_format import format_rows
+
     ints = np.array(is_int)
     block = np.empty((min(n, _CHUNK_ROWS), len(names)))
     sidecar = config_sidecar_path(path)
