@@ -87,7 +87,7 @@ def _calls(smoother: bool, csv: bool = False) -> list[tuple[object, tuple]]:
     samples (a call over nothing only loads or compiles); csv: also the CSV writer's."""
     from esekf.config import FilterConfig
     from esekf.kernel import layout
-    from esekf.kernel.loop import new_state, no_aids, run_log, run_log_recording
+    from esekf.kernel.loop import new_state, no_aids, run_log, run_log_recording, store_records
 
     p = FilterConfig().to_params()
     x, P, aux, rec = new_state(p)
@@ -99,6 +99,7 @@ def _calls(smoother: bool, csv: bool = False) -> list[tuple[object, tuple]]:
     recs, flags = z(layout.N_REC), z(dtype=np.uint32)
     calls: list[tuple[object, tuple]] = [
         (run_log, (*inputs, z(4), z(3), z(6), recs, flags, z(6, 6), *no_aids())),
+        (store_records, (recs, z(2), z(), z(), z(2), z(), z(), z(), z(3), z(3))),
     ]
     if smoother:
         from esekf.smoother import _backward, _fuse, _with_heading_of

@@ -81,7 +81,8 @@ class Records:
     """The kernel's per-sample record rows (layout.RECORD) as the Results fields they become.
 
     The kernel writes whole rows into a scratch block; :meth:`store` takes a block's rows
-    apart into one array per field (the variances made sigmas on the way), so a run holds
+    apart into one array per field (the variances made sigmas on the way; compiled:
+    esekf.kernel.loop.store_records), so a run holds
     the fields it returns and never the (N, N_REC) rows as well. Without the offset's
     states (``offset`` False) the kernel writes zeros there: the offset and its sigma are
     then one read-only row of zeros broadcast to (N, 3), which holds no memory.
@@ -110,19 +111,18 @@ class Records:
         return cls(n, offset=bool(p[layout.P_MAG_OFFSET_SIGMA] > 0.0))
 
     def store(self, i0: int, rows: np.ndarray) -> None:
-        """The kernel's rows of samples i0, i0 + 1, ... (shape (m, N_REC))."""
+        """The kernel's rows of samples i0, i0 + 1, ... (shape (m, N_REC), C order)."""
+        from esekf.kernel.loop import store_records
+
         i1 = i0 + rows.shape[0]
-        self.acc_innov[i0:i1] = rows[:, layout.R_ACC_INNOV : layout.R_ACC_INNOV + 2]
-        self.acc_nis[i0:i1] = rows[:, layout.R_ACC_NIS]
-        np.sqrt(rows[:, layout.R_ACC_VAR], out=self.acc_sigma[i0:i1])
-        self.mag_innov[i0:i1] = rows[:, layout.R_MAG_INNOV : layout.R_MAG_INNOV + 2]
-        self.mag_nis[i0:i1] = rows[:, layout.R_MAG_NIS]
-        self.mag_norm_dev[i0:i1] = rows[:, layout.R_MAG_NORM_DEV]
-        self.mag_dip_dev[i0:i1] = rows[:, layout.R_MAG_DIP_DEV]
-        if self.offset:
-            self.mag_offset[i0:i1] = rows[:, layout.R_MAG_OFFSET : layout.R_MAG_OFFSET + 3]
-            v = rows[:, layout.R_MAG_OFFSET_VAR : layout.R_MAG_OFFSET_VAR + 3]
-            np.sqrt(v, out=self.mag_offset_sigma[i0:i1])
+        offset = (self.mag_offset[i0:i1], self.mag_offset_sigma[i0:i1]) if self.offset else _NO_OFFSET
+        store_records(
+            rows, self.acc_innov[i0:i1], self.acc_nis[i0:i1], self.acc_sigma[i0:i1], self.mag_innov[i0:i1],
+            self.mag_nis[i0:i1], self.mag_norm_dev[i0:i1], self.mag_dip_dev[i0:i1], *offset,
+        )  # fmt: skip
+
+
+_NO_OFFSET = (np.empty((0, 3)), np.empty((0, 3)))  # store_records' arguments without the offset
 
 
 def from_kernel(

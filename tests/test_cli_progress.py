@@ -116,7 +116,7 @@ def test_load_leaves_every_kernel_of_a_run_cached():
 
     compiled.load(smoother=True, csv=True, enabled=False)
     calls = compiled._calls(True, csv=True)
-    assert len(calls) == 6
+    assert len(calls) == 7
     assert all(compiled.is_cached(f) for f, _ in calls)
 
 

@@ -104,6 +104,32 @@ def run_log(
 
 
 @entry
+def store_records(
+    rows, acc_innov, acc_nis, acc_sigma, mag_innov, mag_nis, mag_norm_dev, mag_dip_dev, mag_offset,
+    mag_offset_sigma,
+):  # fmt: skip
+    """The record rows (m, N_REC) of a chunk taken apart into the fields of
+    esekf.results.Records (each the chunk's m rows), the variances made sigmas: one pass
+    over the rows while they are in cache. mag_offset and mag_offset_sigma may be (0, 3),
+    for a run without the offset's states."""
+    offset = mag_offset.shape[0] == rows.shape[0]
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for j in range(2):
+            acc_innov[i, j] = r[L.R_ACC_INNOV + j]
+            mag_innov[i, j] = r[L.R_MAG_INNOV + j]
+        acc_nis[i] = r[L.R_ACC_NIS]
+        acc_sigma[i] = np.sqrt(r[L.R_ACC_VAR])
+        mag_nis[i] = r[L.R_MAG_NIS]
+        mag_norm_dev[i] = r[L.R_MAG_NORM_DEV]
+        mag_dip_dev[i] = r[L.R_MAG_DIP_DEV]
+        if offset:
+            for j in range(3):
+                mag_offset[i, j] = r[L.R_MAG_OFFSET + j]
+                mag_offset_sigma[i, j] = np.sqrt(r[L.R_MAG_OFFSET_VAR + j])
+
+
+@entry
 def run_log_recording(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, rec_out, flags_out,
                       P_post, x_prior, P_prior, F, aid_idx, aid_sid, aid_q, aid_par, aid_st,
                       aid_out):  # fmt: skip
