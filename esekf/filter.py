@@ -45,11 +45,11 @@ class Eskf:
 
     def __init__(self, config: FilterConfig | None = None, aids: Sequence[AidArrays] = ()) -> None:
         from esekf.kernel.loop import new_state
-        from esekf.run import _Aids
+        from esekf.run import AidInputs
 
         self.config = config or FilterConfig()
         # the streams' parameters (their measurements, if any, are not used here)
-        self._aids = _Aids(tuple(replace(a, idx=a.idx[:0], q_wb_wxyz=a.q_wb_wxyz[:0]) for a in aids), 1)
+        self._aids = AidInputs(tuple(replace(a, idx=a.idx[:0], q_wb_wxyz=a.q_wb_wxyz[:0]) for a in aids), 1)
         self._aid_st = self._aids.fresh_state()
         self._aid_n = 0
         self._aid_buf = {"idx": np.zeros(len(aids), np.int64), "sid": np.arange(len(aids), dtype=np.int64),

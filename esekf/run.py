@@ -14,7 +14,7 @@ from esekf.kernel import layout
 from esekf.log import ImuLog
 from esekf.results import Records, Results, from_kernel
 
-__all__ = ["run_arrays", "run_batch", "run_filter"]
+__all__ = ["AidInputs", "log_aids", "run_arrays", "run_batch", "run_filter"]
 
 Progress = Callable[[int, int], None]  # (samples done, samples in all)
 # samples per compiled call of a whole-log run: its record rows' scratch (1 MiB) stays in
@@ -47,7 +47,7 @@ def _as_inputs(t_ns, gyr, acc, mag, mag_new):
     return t, g, a, m, mn
 
 
-class _Aids:
+class AidInputs:
     """The aiding streams as the compiled loop takes them: all measurements in one list
     sorted by sample (stable: a stream keeps its order), a stream id each, one parameter row
     and one state row per stream."""
@@ -161,7 +161,7 @@ def run_arrays(
     flags = np.empty(n, dtype=np.uint32)
     ne = layout.N_ERR
     cov = np.empty((n, ne, ne)) if store_cov else np.empty((0, ne, ne))
-    ad = _Aids(aids, n)
+    ad = AidInputs(aids, n)
     aid_st = ad.fresh_state()
     # Load (or compile) the loop outside the timing: a call over zero samples does only that.
     run_log(dt[:0], g[:0], a[:0], m[:0], mn[:0], p, x, P, aux, rec, q[:0], b[:0], var[:0], recs[:0],
@@ -207,7 +207,7 @@ def run_filter(
     6D when config.use_mag is False or the log has no magnetometer."""
     config = config or FilterConfig()
     if aids is None:
-        aids = _log_aids(log)
+        aids = log_aids(log)
     use_mag = config.use_mag and log.has_mag
     return run_arrays(
         log.t_ns,
@@ -253,7 +253,7 @@ def run_batch(
     q = np.empty((K, n, 4))
     chunk = min(n, BATCH_CHUNK)
 
-    ad = _Aids(_log_aids(log) if aids is None else aids, n)
+    ad = AidInputs(log_aids(log) if aids is None else aids, n)
 
     def one(k: int) -> None:
         p = params[k]
@@ -287,7 +287,8 @@ def run_batch(
     return q
 
 
-def _log_aids(log: ImuLog) -> list[AidArrays]:
+def log_aids(log: ImuLog) -> list[AidArrays]:
+    """The log's own aiding streams, prepared for the filter (esekf.aid_prepare); [] if none."""
     if not log.aids:
         return []
     from esekf.aid_prepare import prepare_log

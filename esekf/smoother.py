@@ -369,7 +369,7 @@ def smooth(
     alignment state. Results.aids holds the forward pass's (as the innovations and flags).
     """
     from esekf.kernel.loop import new_state, run_log, run_log_recording
-    from esekf.run import _Aids, _log_aids
+    from esekf.run import AidInputs, log_aids
 
     if method not in METHODS:
         raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
@@ -381,7 +381,7 @@ def smooth(
     if not log.has_mag and config.use_mag:
         config = config.with_overrides(use_mag=False)
     n = len(log)
-    ad = _Aids(_log_aids(log) if aids is None else aids, n)
+    ad = AidInputs(log_aids(log) if aids is None else aids, n)
     p = config.to_params()
     global_error = config.error == "global"
     t, gyr, acc = log.t_ns, log.gyr_b, log.acc_b
