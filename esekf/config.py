@@ -71,6 +71,13 @@ class FilterConfig:
     # rad/s/sqrt(Hz), the least white noise density the rest measurement may give: a gyro
     # whose quantisation hides its noise at rest must not read as noiseless
     gyr_noise_min: float = 1e-06
+    # Gyro scale-factor correction s as error states, per axis omega = (1 + s) (w_m - b)
+    # (esekf.kernel.predict): prior std of each component, dimensionless (0.02: the 2 % a
+    # consumer MEMS gyro's datasheet allows; tactical grades 1e-4). Observable only while
+    # the body turns. 0: no scale states (the filter is exactly the one without them)
+    gyr_scale_sigma: float = 0.0
+    # 1/sqrt(s), random walk of the scale correction (temperature drift); 0: a constant
+    gyr_scale_rw: float = 0.0
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration

@@ -176,19 +176,24 @@ def _spd(n: int) -> np.ndarray:
 
 
 BLOCKS9 = ((0, 0), (0, 3), (3, 3), (0, 6), (3, 6), (6, 6))  # corners of Ptt, Ptb, Pbb, Pto, Pbo, Poo
+# the gyro scale's blocks after them: Ptk, Pbk, Pkk, Pok (esekf.kernel.cov)
+BLOCKS12 = (*BLOCKS9, (0, 9), (3, 9), (9, 9), (6, 9))
 
 
 def _blocks(P):
-    """The kernel's blocks of a 6x6 P (no offset states) or a 9x9 one (with them)."""
+    """The kernel's blocks of a 6x6 P (no offset states) or a 9x9 one (with them); the
+    scale's blocks zero."""
     z = (0.0,) * 9
     if P.shape[0] == 6:
-        return (tuple(P[:3, :3].ravel()), tuple(P[:3, 3:].ravel()), tuple(P[3:, 3:].ravel()), z, z, z)
-    return tuple(tuple(P[a : a + 3, b : b + 3].ravel()) for a, b in BLOCKS9)
+        return (tuple(P[:3, :3].ravel()), tuple(P[:3, 3:].ravel()), tuple(P[3:, 3:].ravel()), z, z, z,
+                z, z, z, z)  # fmt: skip
+    return (*(tuple(P[a : a + 3, b : b + 3].ravel()) for a, b in BLOCKS9), z, z, z, z)
 
 
 def _full9(Pb) -> np.ndarray:
+    assert not np.any(Pb[6:]), "the scale's blocks must stay zero without its states"
     P = np.zeros((9, 9))
-    for blk, (a, b) in zip(Pb, BLOCKS9, strict=True):
+    for blk, (a, b) in zip(Pb[:6], BLOCKS9, strict=True):
         P[a : a + 3, b : b + 3] = _mat(blk)
         P[b : b + 3, a : a + 3] = _mat(blk).T
     return P
@@ -349,7 +354,8 @@ def test_update_with_offset_states_equals_filterpy(kind):
     nis, S, Si, M = update._stats_full(_blocks(P), rows, y, r)
     Pb, dx = cov.full_update(_blocks(P), M, y, S, Si, update.NO_GAIN)
     x_ref, P_ref = _filterpy_update(P, H, y[:m], r * np.eye(m))
-    np.testing.assert_allclose(dx, x_ref, rtol=1e-9, atol=1e-16)
+    np.testing.assert_allclose(dx[:9], x_ref, rtol=1e-9, atol=1e-16)
+    assert not np.any(dx[9:])  # no scale states: no scale correction
     np.testing.assert_allclose(_full9(Pb), P_ref, rtol=1e-9, atol=1e-16)
     assert nis == pytest.approx(np.array(y[:m]) @ np.linalg.solve(H @ P @ H.T + r * np.eye(m), y[:m]))
 
@@ -380,4 +386,4 @@ def test_projected_gain_with_offset_states_gets_the_joseph_covariance(mode, cb):
     I_KH = np.eye(9) - K @ H
     P_ref = I_KH @ P @ I_KH.T + K @ (r * np.eye(2)) @ K.T
     np.testing.assert_allclose(_full9(Pb), P_ref, rtol=1e-9, atol=1e-16)
-    np.testing.assert_allclose(dx, K @ np.array(y[:2]), rtol=1e-10, atol=1e-16)
+    np.testing.assert_allclose(dx[:9], K @ np.array(y[:2]), rtol=1e-10, atol=1e-16)

@@ -23,9 +23,10 @@ EPS = 1e-6
 
 
 def _blocks(P):
-    """The kernel's blocks of P, without the magnetometer offset's states (zero blocks)."""
+    """The kernel's blocks of P, without the magnetometer offset's or the gyro scale's states
+    (zero blocks)."""
     z = (0.0,) * 9
-    return (tuple(P[:3, :3].ravel()), tuple(P[:3, 3:].ravel()), tuple(P[3:, 3:].ravel()), z, z, z)
+    return (tuple(P[:3, :3].ravel()), tuple(P[:3, 3:].ravel()), tuple(P[3:, 3:].ravel()), z, z, z, z, z, z, z)
 
 
 def _full(Pb) -> np.ndarray:

@@ -1,12 +1,14 @@
 """Covariance arithmetic of the error [dtheta, db] (and the optional magnetometer offset
-do) on its 3x3 blocks.
+do and gyro scale correction ds) on its 3x3 blocks.
 
-The covariance travels through a step as a tuple ``Pb = (Ptt, Ptb, Pbb, Pto, Pbo, Poo)``
-of row-major 9-tuples, loaded once per step and stored once: the compiler keeps it in
-registers instead of reloading the numbers around every update. The first three come from
-the (6, 6) array P; the offset's three from the auxiliary state (layout A_P_TO, A_P_BO,
-A_P_OO), all zero without offset states (:func:`offset_on`), in which case every
-operation leaves them alone and does exactly the arithmetic of the 6-state filter. Every
+The covariance travels through a step as a tuple
+``Pb = (Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)`` of row-major 9-tuples (k for
+the scale), loaded once per step and stored once: the compiler keeps it in registers
+instead of reloading the numbers around every update. The first three come from the (6, 6)
+array P; the offset's three from the auxiliary state (layout A_P_TO, A_P_BO, A_P_OO), the
+scale's four likewise (L.A_P_TK, L.A_P_BK, L.A_P_KK, L.A_P_OK), all zero without those states
+(:func:`offset_on`, :func:`scale_on`), in which case every operation leaves them alone
+and does exactly the arithmetic of the 6-state filter. Every
 operation leaves the diagonal blocks exactly symmetric (it computes their upper triangles
 and mirrors them, or symmetrises them), so P is symmetric by construction.
 
@@ -22,12 +24,14 @@ from __future__ import annotations
 
 import math
 
+from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
 from esekf.kernel.layout import A_MO_INIT, A_P_BO, A_P_OO, A_P_TO
 
 ZERO9 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 ONES3 = (1.0, 1.0, 1.0)
+EYE9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
 @kernel
@@ -41,11 +45,29 @@ def load(P, aux):
     Ptt = (P[0, 0], P[0, 1], P[0, 2], P[1, 0], P[1, 1], P[1, 2], P[2, 0], P[2, 1], P[2, 2])
     Ptb = (P[0, 3], P[0, 4], P[0, 5], P[1, 3], P[1, 4], P[1, 5], P[2, 3], P[2, 4], P[2, 5])
     Pbb = (P[3, 3], P[3, 4], P[3, 5], P[4, 3], P[4, 4], P[4, 5], P[5, 3], P[5, 4], P[5, 5])
+    # without the offset's (scale's) states their blocks are zero (store writes them only
+    # when on): constants, which the compiler need not load or carry through the step
+    Pto = Pbo = Poo = Ptk = Pbk = Pkk = Pok = ZERO9
     if offset_on(aux):
-        return (Ptt, Ptb, Pbb, _aux9(aux, A_P_TO), _aux9(aux, A_P_BO), _aux9(aux, A_P_OO))
-    # without the offset's states their blocks are zero (store writes them only when on):
-    # constants, which the compiler need not load or carry through the step
-    return (Ptt, Ptb, Pbb, ZERO9, ZERO9, ZERO9)
+        Pto, Pbo, Poo = _aux9(aux, A_P_TO), _aux9(aux, A_P_BO), _aux9(aux, A_P_OO)
+    if scale_on(aux):
+        Ptk, Pbk, Pkk = _aux9(aux, L.A_P_TK), _aux9(aux, L.A_P_BK), _aux9(aux, L.A_P_KK)
+        Pok = _aux9(aux, L.A_P_OK)
+    return (Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
+
+
+@kernel
+def scale_on(aux):
+    """True when the filter carries the gyro scale factor's states: configured
+    (gyr_scale_sigma > 0), their prior set at the initialisation (A_GS_INIT), keyed on that
+    for the reason :func:`offset_on` gives."""
+    return aux[L.A_GS_INIT] > 0.5
+
+
+@kernel
+def extended(aux):
+    """True when any states beyond [dtheta, db] are on: updates then take the generic path."""
+    return aux[A_MO_INIT] > 0.5 or aux[L.A_GS_INIT] > 0.5
 
 
 @kernel
@@ -60,7 +82,7 @@ def offset_on(aux):
 @kernel
 def store(P, aux, Pb):
     """Write the blocks back; the diagonal blocks symmetrised, so P is exactly symmetric."""
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     Ptt = m3.sym(Ptt)
     Pbb = m3.sym(Pbb)
     for i in range(3):
@@ -75,40 +97,71 @@ def store(P, aux, Pb):
             aux[A_P_TO + i] = Pto[i]
             aux[A_P_BO + i] = Pbo[i]
             aux[A_P_OO + i] = Poo[i]
+    if scale_on(aux):
+        Pkk = m3.sym(Pkk)
+        for i in range(9):
+            aux[L.A_P_TK + i] = Ptk[i]
+            aux[L.A_P_BK + i] = Pbk[i]
+            aux[L.A_P_KK + i] = Pkk[i]
+            aux[L.A_P_OK + i] = Pok[i]
 
 
 @kernel
-def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off):
-    """F P F^T + Q for F = [[A, B, 0], [0, I, 0], [0, 0, I]] (Sola 2017 sec. 5.4.3 eq. (269);
-    sec. 7.2.3); the offset (off: its states are on, :func:`offset_on`), a random walk,
-    enters nothing and nothing enters it.
+def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
+    """F P F^T + Q for F = [[A, B, 0, Ck], [0, I, 0, 0], [0, 0, I, 0], [0, 0, 0, I]] (Sola
+    2017 sec. 5.4.3 eq. (269); sec. 7.2.3); the offset (off: its states are on,
+    :func:`offset_on`), a random walk, enters nothing and nothing enters it; the scale
+    correction (sc: :func:`scale_on`), a random walk, enters the attitude through Ck.
 
     Q is passed as its blocks: q_tt I, the cross block q_tb B (the bias noise enters the
-    attitude error through B while it integrates over the step), q_bb I and q_oo I.
+    attitude error through B while it integrates over the step), q_bb I, q_oo I and q_kk I.
     """
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     Pbt = m3.t(Ptb)
     C = m3.axpy(1.0, m3.mul(B, Pbt), m3.mul(A, Ptt))  # A Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), m3.mul(A, Ptb))  # A Ptb + B Pbb
+    if sc:
+        return _predict_scale(Pb, C, D, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
     Ntt = m3.add_diag(m3.mul_t_sym(C, A, D, B), q_tt)  # C A^T + D B^T, symmetric
     if off:
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), m3.mul(A, Pto))  # A Pto + B Pbo
         Poo = m3.add_diag(Poo, q_oo)
-    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
+    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
 
 
 @kernel
-def predict_world(Pb, B, q_tt, q_tb, q_bb, q_oo, off):
+def _predict_scale(Pb, C, D, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk):
+    """:func:`predict`'s rows with the scale's states, given its C = A Ptt + B Pbt and
+    D = A Ptb + B Pbb: the attitude's row of F P is [C + Ck Pkt, D + Ck Pkb, A Pto + B Pbo +
+    Ck Pko, A Ptk + B Pbk + Ck Pkk], and F P F^T's attitude block that row times
+    [A, B, 0, Ck]^T."""
+    _, _, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ct = m3.axpy(1.0, m3.mul(Ck, m3.t(Ptk)), C)
+    Dt = m3.axpy(1.0, m3.mul(Ck, m3.t(Pbk)), D)
+    Tk = m3.axpy(1.0, m3.mul(Ck, Pkk), m3.axpy(1.0, m3.mul(B, Pbk), m3.mul(A, Ptk)))
+    Ntt = m3.axpy(1.0, m3.mul_t(Tk, Ck), m3.axpy(1.0, m3.mul_t(Dt, B), m3.mul_t(Ct, A)))
+    Ntt = m3.add_diag(m3.sym(Ntt), q_tt)
+    if off:
+        Pto = m3.axpy(1.0, m3.mul(Ck, m3.t(Pok)), m3.axpy(1.0, m3.mul(B, Pbo), m3.mul(A, Pto)))
+        Poo = m3.add_diag(Poo, q_oo)
+    return (Ntt, m3.axpy(q_tb, B, Dt), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Tk, Pbk,
+            m3.add_diag(Pkk, q_kk), Pok)  # fmt: skip
+
+
+@kernel
+def predict_world(Pb, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
     """:func:`predict` for A = I, the global error's transition (Sola 2017 sec. 7.2.3): the
     three products with A left out."""
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     C = m3.axpy(1.0, m3.mul(B, m3.t(Ptb)), Ptt)  # Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), Ptb)  # Ptb + B Pbb
+    if sc:
+        return _predict_scale(Pb, C, D, EYE9, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
     Ntt = m3.add_diag(m3.add_mul_t_sym(C, D, B), q_tt)  # C + D B^T, symmetric
     if off:
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), Pto)  # Pto + B Pbo
         Poo = m3.add_diag(Poo, q_oo)
-    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
+    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
 
 
 @kernel
@@ -116,13 +169,31 @@ def add_tilt_var(Pb, u, s2):
     """Ptt + s2 (I - u u^T): more uncertainty about every axis orthogonal to the unit u (the
     tilt axes when u is up)."""
     Ptt = m3.axpy(s2, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), Pb[0])
-    return (m3.add_outer(Ptt, -s2, u, u), Pb[1], Pb[2], Pb[3], Pb[4], Pb[5])
+    return with_tt(Pb, m3.add_outer(Ptt, -s2, u, u))
 
 
 @kernel
 def add_axis_var(Pb, u, s2):
     """Ptt + s2 u u^T: more uncertainty about the rotation axis u."""
-    return (m3.add_outer(Pb[0], s2, u, u), Pb[1], Pb[2], Pb[3], Pb[4], Pb[5])
+    return with_tt(Pb, m3.add_outer(Pb[0], s2, u, u))
+
+
+@kernel
+def with_tt(Pb, Ptt):
+    """Pb with its attitude block replaced."""
+    return (Ptt, Pb[1], Pb[2], Pb[3], Pb[4], Pb[5], Pb[6], Pb[7], Pb[8], Pb[9])
+
+
+@kernel
+def with_oo(Pb, Poo):
+    """Pb with the offset's own block replaced (its prior)."""
+    return (Pb[0], Pb[1], Pb[2], Pb[3], Pb[4], Poo, Pb[6], Pb[7], Pb[8], Pb[9])
+
+
+@kernel
+def _with_6(Pb, Ntt, Ntb, Nbb):
+    """Pb with its [dtheta, db] blocks replaced (the updates without extra states)."""
+    return (Ntt, Ntb, Nbb, Pb[3], Pb[4], Pb[5], Pb[6], Pb[7], Pb[8], Pb[9])
 
 
 @kernel
@@ -192,7 +263,7 @@ def theta_update2(Pb, h1, h2, y1, y2, s11, s12, s22, u, mode, ub, mode_b, cb):
         k1t[0] * y1 + k2t[0] * y2, k1t[1] * y1 + k2t[1] * y2, k1t[2] * y1 + k2t[2] * y2,
         k1b[0] * y1 + k2b[0] * y2, k1b[1] * y1 + k2b[1] * y2, k1b[2] * y1 + k2b[2] * y2,
     )
-    return (Ntt, Ntb, Nbb, Pb[3], Pb[4], Pb[5]), dx
+    return _with_6(Pb, Ntt, Ntb, Nbb), dx
 
 
 @kernel
@@ -222,7 +293,7 @@ def theta_update1(Pb, h, y, s, u, mode, ub, mode_b, cb):
     Ntb = m3.add_outer(m3.add_outer(Ptb, 1.0, kt, vb), 1.0, vt, kb)
     Nbb = m3.sym_pair(Pbb, kb, vb)
     dx = (kt[0] * y, kt[1] * y, kt[2] * y, kb[0] * y, kb[1] * y, kb[2] * y)
-    return (Ntt, Ntb, Nbb, Pb[3], Pb[4], Pb[5]), dx
+    return _with_6(Pb, Ntt, Ntb, Nbb), dx
 
 
 @kernel
@@ -271,7 +342,7 @@ def ident_update(Pb, on_bias, y, S, Si):
     Nbb = _joseph3(Pbb, Kb, Mb, Mb, Kb, KSb)
     dt = m3.mv(Kt, y)
     db = m3.mv(Kb, y)
-    return (m3.sym(Ntt), Ntb, m3.sym(Nbb), Pb[3], Pb[4], Pb[5]), (dt[0], dt[1], dt[2], db[0], db[1], db[2])
+    return _with_6(Pb, m3.sym(Ntt), Ntb, m3.sym(Nbb)), (dt[0], dt[1], dt[2], db[0], db[1], db[2])
 
 
 @kernel
@@ -279,18 +350,19 @@ def reset(Pb, dx, sign):
     """G P G^T with G = diag(I + sign [dtheta / 2]x, I, I), dtheta = dx[0:3].
 
     sign = -1 for the local error (Sola sec. 6.3, eq. (287)); +1 for the global error
-    (sec. 7.3.3). A dx of nine (:func:`full_update`'s, with the offset's states) turns the
-    offset's cross block too; one of six leaves it.
+    (sec. 7.3.3). A dx of twelve (:func:`full_update`'s, with the offset's or the scale's
+    states) turns their cross blocks with the attitude too; one of six leaves them.
     """
     hx = 0.5 * sign * dx[0]
     hy = 0.5 * sign * dx[1]
     hz = 0.5 * sign * dx[2]
     G = (1.0, -hz, hy, hz, 1.0, -hx, -hy, hx, 1.0)
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     if len(dx) > 6:
         Pto = m3.mul(G, Pto)
+        Ptk = m3.mul(G, Ptk)
     W = m3.mul(G, Ptt)
-    return (m3.mul_t_sym1(W, G), m3.mul(G, Ptb), Pbb, Pto, Pbo, Poo)
+    return (m3.mul_t_sym1(W, G), m3.mul(G, Ptb), Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
 
 
 @kernel
@@ -305,7 +377,7 @@ def _guard_scale(d, cap):
 
 
 @kernel
-def guard(Pb, var_max_theta, var_max_bias, off, var_offset):
+def guard(Pb, var_max_theta, var_max_bias, off, var_offset, sc, var_scale):
     """Keep P usable: cap variances, and repair a non-positive or non-finite diagonal.
 
     Capping scales row and column i by the same factor (a congruence D P D, which keeps P
@@ -313,9 +385,10 @@ def guard(Pb, var_max_theta, var_max_bias, off, var_offset):
     input) is replaced by a diagonal prior. With the offset's states (off) its block is
     checked too: its variance is not capped (it has the field's unit), a destroyed row of it
     is rebuilt with var_offset, and the cross blocks are scaled with the rows they share.
+    With the scale's states (sc) likewise: capped at and rebuilt with var_scale (its prior).
     Returns (changed, P).
     """
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     st = (_guard_scale(Ptt[0], var_max_theta), _guard_scale(Ptt[4], var_max_theta),
           _guard_scale(Ptt[8], var_max_theta))
     sb = (_guard_scale(Pbb[0], var_max_bias), _guard_scale(Pbb[4], var_max_bias),
@@ -323,8 +396,13 @@ def guard(Pb, var_max_theta, var_max_bias, off, var_offset):
     so = ONES3
     if off:
         so = (_guard_scale(Poo[0], math.inf), _guard_scale(Poo[4], math.inf), _guard_scale(Poo[8], math.inf))
+    sk = ONES3
+    if sc:
+        sk = (_guard_scale(Pkk[0], var_scale), _guard_scale(Pkk[4], var_scale),
+              _guard_scale(Pkk[8], var_scale))
     if (st[0] == 1.0 and st[1] == 1.0 and st[2] == 1.0 and sb[0] == 1.0 and sb[1] == 1.0 and sb[2] == 1.0
-            and so[0] == 1.0 and so[1] == 1.0 and so[2] == 1.0):  # fmt: skip
+            and so[0] == 1.0 and so[1] == 1.0 and so[2] == 1.0
+            and sk[0] == 1.0 and sk[1] == 1.0 and sk[2] == 1.0):  # fmt: skip
         return False, Pb
     Ntt = _rebuilt_diagonal(_scale_block(Ptt, st, st), st, var_max_theta)
     Ntb = _scale_block(Ptb, st, sb)
@@ -333,7 +411,12 @@ def guard(Pb, var_max_theta, var_max_bias, off, var_offset):
         Pto = _scale_block(Pto, st, so)
         Pbo = _scale_block(Pbo, sb, so)
         Poo = _rebuilt_diagonal(_scale_block(Poo, so, so), so, var_offset)
-    return True, (Ntt, Ntb, Nbb, Pto, Pbo, Poo)
+    if sc:
+        Ptk = _scale_block(Ptk, st, sk)
+        Pbk = _scale_block(Pbk, sb, sk)
+        Pok = _scale_block(Pok, so, sk)
+        Pkk = _rebuilt_diagonal(_scale_block(Pkk, sk, sk), sk, var_scale)
+    return True, (Ntt, Ntb, Nbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
 
 
 @kernel
@@ -362,7 +445,7 @@ def _sc(v, a, b):
     return v * a * b
 
 
-# -- with offset states: one generic update for up to three rows on all three blocks --------
+# -- with offset or scale states: one generic update for up to three rows on all blocks ------
 
 
 @kernel
@@ -387,13 +470,15 @@ def _project_cols(K, u, mode, c):
 
 @kernel
 def _ph(Pb, row):
-    """P h^T for one row h = (t, b, o) of H, split by blocks: (P h^T)_t, _b, _o."""
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    """P h^T for one row h = (t, b, o) of H (no measurement sees the scale: its part is
+    zero), split by blocks: (P h^T)_t, _b, _o, _k."""
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, _, Pok = Pb
     t, b, o = row
     mt = m3.v_axpy(1.0, m3.mv(Pto, o), m3.v_axpy(1.0, m3.mv(Ptb, b), m3.mv(Ptt, t)))
     mb = m3.v_axpy(1.0, m3.mv(Pbo, o), m3.v_axpy(1.0, m3.mv(Pbb, b), m3.mtv(Ptb, t)))
     mo = m3.v_axpy(1.0, m3.mv(Poo, o), m3.v_axpy(1.0, m3.mtv(Pbo, b), m3.mtv(Pto, t)))
-    return mt, mb, mo
+    mk = m3.v_axpy(1.0, m3.mtv(Pok, o), m3.v_axpy(1.0, m3.mtv(Pbk, b), m3.mtv(Ptk, t)))
+    return mt, mb, mo, mk
 
 
 @kernel
@@ -421,31 +506,40 @@ def full_stats(Pb, H, r):
 
 @kernel
 def full_update(Pb, M, y, S, Si, gain):
-    """Joseph-form update of all blocks (with offset states) for the S and M = P H^T of
-    :func:`full_stats`; returns (P, dx), dx = [dtheta, db, do] = K y.
+    """Joseph-form update of all blocks (with offset or scale states) for the S and M = P H^T
+    of :func:`full_stats`; returns (P, dx), dx = [dtheta, db, do, ds] = K y.
 
     gain = (u, mode, ub, mode_b, cb) as for :func:`theta_update2`: the attitude and bias rows
-    of K projected (and the bias rows scaled); the offset rows are the optimal ones.
+    of K projected (and the bias rows scaled); the offset's and the scale's rows are the
+    optimal ones.
     """
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     u, mode, ub, mode_b, cb = gain
     Mt = _cols(M[0][0], M[1][0], M[2][0])
     Mb = _cols(M[0][1], M[1][1], M[2][1])
     Mo = _cols(M[0][2], M[1][2], M[2][2])
+    Mk = _cols(M[0][3], M[1][3], M[2][3])
     Kt = _project_cols(m3.mul(Mt, Si), u, mode, 1.0)
     Kb = _project_cols(m3.mul(Mb, Si), ub, mode_b, cb)
     Ko = m3.mul(Mo, Si)
+    Kk = m3.mul(Mk, Si)
     KSt = m3.mul(Kt, S)
     KSb = m3.mul(Kb, S)
     KSo = m3.mul(Ko, S)
+    KSk = m3.mul(Kk, S)
     Ntt = _joseph3(Ptt, Kt, Mt, Mt, Kt, KSt)
     Ntb = _joseph3(Ptb, Kt, Mb, Mt, Kb, KSt)
     Nbb = _joseph3(Pbb, Kb, Mb, Mb, Kb, KSb)
     Nto = _joseph3(Pto, Kt, Mo, Mt, Ko, KSt)
     Nbo = _joseph3(Pbo, Kb, Mo, Mb, Ko, KSb)
     Noo = _joseph3(Poo, Ko, Mo, Mo, Ko, KSo)
+    Ntk = _joseph3(Ptk, Kt, Mk, Mt, Kk, KSt)
+    Nbk = _joseph3(Pbk, Kb, Mk, Mb, Kk, KSb)
+    Nok = _joseph3(Pok, Ko, Mk, Mo, Kk, KSo)
+    Nkk = _joseph3(Pkk, Kk, Mk, Mk, Kk, KSk)
     dt = m3.mv(Kt, y)
     db = m3.mv(Kb, y)
     do = m3.mv(Ko, y)
-    P = (m3.sym(Ntt), Ntb, m3.sym(Nbb), Nto, Nbo, m3.sym(Noo))
-    return P, (dt[0], dt[1], dt[2], db[0], db[1], db[2], do[0], do[1], do[2])
+    dk = m3.mv(Kk, y)
+    P = (m3.sym(Ntt), Ntb, m3.sym(Nbb), Nto, Nbo, m3.sym(Noo), Ntk, Nbk, m3.sym(Nkk), Nok)
+    return P, (dt[0], dt[1], dt[2], db[0], db[1], db[2], do[0], do[1], do[2], dk[0], dk[1], dk[2])

@@ -15,7 +15,9 @@ from esekf.kernel.state import finite3
 @kernel
 def initialize(x, P, aux, p, gyr, acc, mag, has_mag):
     """Attitude from the first usable accelerometer (and magnetometer) sample, with its
-    covariance; gyro bias zero with std init_bias_sigma. Returns flags (L.F_INIT when done)."""
+    covariance; gyro bias zero with std init_bias_sigma, and the gyro scale correction's
+    states (gyr_scale_sigma > 0) zero with that std, uncorrelated. Returns flags (L.F_INIT
+    when done)."""
     if not acc_usable(acc, p):
         return L.F_ACC_BAD
     na = math.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
@@ -79,6 +81,16 @@ def initialize(x, P, aux, p, gyr, acc, mag, has_mag):
     for i in range(3, 6):
         P[i, i] = sb2
     aux[L.A_INIT] = 1.0
+    if p[L.P_GYR_SCALE_SIGMA] > 0.0:
+        sk2 = p[L.P_GYR_SCALE_SIGMA] ** 2
+        for i in range(3):
+            aux[L.A_GS + i] = 0.0
+        for i in range(9):
+            aux[L.A_P_TK + i] = 0.0
+            aux[L.A_P_BK + i] = 0.0
+            aux[L.A_P_OK + i] = 0.0
+            aux[L.A_P_KK + i] = sk2 if i % 4 == 0 else 0.0
+        aux[L.A_GS_INIT] = 1.0
     for i in range(3):  # the accelerometer low-pass (body frame) starts at the first sample
         aux[L.A_ALPI + i] = acc[i]
         aux[L.A_ALPI2 + i] = acc[i]

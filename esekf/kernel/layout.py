@@ -10,7 +10,8 @@ Adding a field, a record slot, an aux slot or a flag is an edit to a declaration
 cache is stamped with :func:`signature` as well as the kernel's sources (esekf.kernel.cache),
 so a change of FilterConfig's fields, which this module reads from config.py, recompiles too.
 A new error block is not yet that: cov.py's load/store, the initialisation and the smoother
-still assume the 6-state error (the magnetometer offset lives in aux for that reason).
+still assume the 6-state error (the magnetometer offset and the gyro scale factor live in
+aux for that reason).
 """
 
 from __future__ import annotations
@@ -93,6 +94,15 @@ AUX: tuple[tuple[str, int], ...] = (
     ("hi_ok", 1),  # 1 while the offset is trusted and applied
     ("hi_z", 1),  # the fit's squared normalised residual, averaged over about a second
     ("hi_rej_t", 1),  # time of the current episode of samples off the trusted fit
+    # The gyro's scale-factor correction s (gyr_scale_sigma > 0; omega = (1 + s) (w_m - b) per
+    # axis, esekf.kernel.predict): its estimate and the covariance blocks that couple it to
+    # [dtheta, db, do], kept here for the reason the offset's are (see above)
+    ("gs", 3),  # scale correction estimate s (dimensionless)
+    ("gs_init", 1),  # 1 once its prior is set (at the initialisation)
+    ("p_tk", 9),  # cov(dtheta, ds), row-major
+    ("p_bk", 9),  # cov(db, ds)
+    ("p_kk", 9),  # cov(ds, ds)
+    ("p_ok", 9),  # cov(do, ds)
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

@@ -188,7 +188,7 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
     if offset:
         if aux[L.A_MO_INIT] < 0.5:
             s0 = (p[L.P_MAG_OFFSET_SIGMA] * math.sqrt(m3.dot(mag, mag))) ** 2
-            Pb = (Pb[0], Pb[1], Pb[2], Pb[3], Pb[4], (s0, 0.0, 0.0, 0.0, s0, 0.0, 0.0, 0.0, s0))
+            Pb = cov.with_oo(Pb, (s0, 0.0, 0.0, 0.0, s0, 0.0, 0.0, 0.0, s0))
             aux[L.A_MO_INIT] = 1.0
         # the offset is body-fixed: removed before the lag turns the Earth's part
         mag = (mag[0] - aux[L.A_MO], mag[1] - aux[L.A_MO + 1], mag[2] - aux[L.A_MO + 2])

@@ -1,4 +1,14 @@
-"""Propagation: the nominal kinematics and the covariance over one gyro sample."""
+"""Propagation: the nominal kinematics and the covariance over one gyro sample.
+
+Gyro scale factor (gyr_scale_sigma > 0): the rate is omega = (I + diag(s)) (w_m - b), s a
+per-axis correction of the gyro's scale (the diagonal of the intrinsic matrix D_w in Yang,
+Geneva, Zuo and Huang, "Online IMU intrinsic calibration: is it worth it?", RSS 2020),
+linear in s, so its Jacobians are exact: with u = w_m - b, d omega = diag(u) ds -
+diag(1 + s) db. A gyro that reads (1 + k) times the rate has s = 1 / (1 + k) - 1, about -k.
+The correction is estimated as three more error states, a random walk, their covariance
+blocks in aux (see esekf.kernel.cov); it enters the attitude error's transition through
+Ck = -B diag(u) beside the bias's B diag(1 + s).
+"""
 
 from __future__ import annotations
 
@@ -10,7 +20,7 @@ from esekf.kernel import mat3 as m3
 from esekf.kernel.adapt import gyr_density
 from esekf.kernel.jit import kernel
 from esekf.kernel.rot import compose_body, qexp, r_wb, rotmat_h, rotmat_j
-from esekf.kernel.state import EYE3, VAR_MAX_BIAS, VAR_MAX_THETA, ZERO33, state_q
+from esekf.kernel.state import EYE3, VAR_MAX_BIAS, VAR_MAX_THETA, ZERO33, gyr_scale, state_q
 
 GAP_RATE = 1.0  # rad/s, rate uncertainty assumed while no gyro data arrive (gaps)
 
@@ -33,6 +43,13 @@ def transition(q, th, dq, dt, p):
 
 
 @kernel
+def _mul_diag(M, d):
+    """M diag(d): column j of M scaled by d[j]."""
+    return (M[0] * d[0], M[1] * d[1], M[2] * d[2], M[3] * d[0], M[4] * d[1], M[5] * d[2],
+            M[6] * d[0], M[7] * d[1], M[8] * d[2])  # fmt: skip
+
+
+@kernel
 def _turn(aux, at, M):
     """aux[at : at + 3] <- M aux[at : at + 3]."""
     v = m3.mv(M, (aux[at], aux[at + 1], aux[at + 2]))
@@ -44,7 +61,8 @@ def _turn(aux, at, M):
 def predict_blocks(x, Pb, aux, p, gyr, dt):
     """Nominal q <- q (x) Exp((w_m - b) dt) (Hamilton; JPL: Exp (x)_J q), b <- b; and
     P <- F P F^T + Q with Q from the noise densities and this step's dt. Returns
-    (flags, P, A, B), F = [[A, B], [0, I]] (the smoother needs F; the filter drops it).
+    (flags, P, A, B), F = [[A, B], [0, I]] (the smoother needs F; the filter drops it; with
+    the scale's states B is the bias's column, the scale taken as known there).
 
     Sola (2017) sec. 5.4.1 eq. (260); F and Q: sec. 5.4.3 eqs. (269)-(271) (local), sec. 7.2
     (global); Q's blocks are the first-order integrals of the white gyro noise and the bias
@@ -77,16 +95,27 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     off = cov.offset_on(aux)
     # a destroyed offset block is rebuilt with the offset's prior, relative to the field
     var_off = (p[L.P_MAG_OFFSET_SIGMA] * aux[L.A_MREF_NORM]) ** 2
+    sc = cov.scale_on(aux)
+    q_kk = p[L.P_GYR_SCALE_RW] ** 2 * dt
+    var_sc = p[L.P_GYR_SCALE_SIGMA] ** 2
     if dt > p[L.P_MAX_DT]:
         # A gap: integrating one held sample over it would invent a rotation. Keep the
         # attitude, let its uncertainty grow as if the rate were unknown at GAP_RATE.
-        Ptt, Ptb, Pbb, Pto, Pbo, Poo = Pb
+        Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
         if off:
             Poo = m3.add_diag(Poo, q_oo)
-        Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo)
-        _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off)
+        if sc:
+            Pkk = m3.add_diag(Pkk, q_kk)
+        Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
+              Ptk, Pbk, Pkk, Pok)  # fmt: skip
+        _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
+    u = (w0, w1, w2)  # w_m - b
+    k = (1.0, 1.0, 1.0)
+    if sc:
+        k = gyr_scale(aux)
+        w0, w1, w2 = k[0] * w0, k[1] * w1, k[2] * w2
     th = (w0 * dt, w1 * dt, w2 * dt)
     # white rate noise growing with |w - b|: q_tt gains (k |w - b|)^2 dt
     kr = p[L.P_GYR_RATE_NOISE]
@@ -94,10 +123,15 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     dq = qexp(th[0], th[1], th[2])
     q = state_q(x)
     A, B = transition(q, th, dq, dt, p)
+    Ck = ZERO33
+    if sc:
+        # d omega = diag(u) ds - diag(1 + s) db, and B maps -d omega (see the module docstring)
+        Ck = m3.scale(-1.0, _mul_diag(B, u))
+        B = _mul_diag(B, k)
     if p[L.P_GLOBAL] > 0.5:
-        Pb = cov.predict_world(Pb, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off)  # A = I
+        Pb = cov.predict_world(Pb, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)  # A = I
     else:
-        Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off)
+        Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)
     q = compose_body(q, dq, jpl)
     for i in range(4):
         x[L.X_Q + i] = q[i]
@@ -109,7 +143,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         _turn(aux, L.A_ALPI, Rt)
         if p[L.P_ACC_LP_ORDER] > 1.5:
             _turn(aux, L.A_ALPI2, Rt)
-    changed, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off)
+    changed, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
     if changed:
         flags |= L.F_COV_CLAMPED
     return flags, Pb, A, B

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from esekf.kernel.jit import kernel
-from esekf.kernel.layout import N_REC, P_GLOBAL, X_Q
+from esekf.kernel.layout import A_GS, A_GS_INIT, N_REC, P_GLOBAL, X_Q
 
 VAR_MAX_THETA = math.pi * math.pi  # beyond this the attitude is unknown anyway
 VAR_MAX_BIAS = 0.25  # (0.5 rad/s)^2: far above any MEMS gyro bias
@@ -16,6 +16,15 @@ ZERO33 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 @kernel
 def finite3(v):
     return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+@kernel
+def gyr_scale(aux):
+    """1 + s per axis: the factor the gyro's bias-corrected rate is multiplied by (the scale
+    correction's estimate, esekf.kernel.predict); ones without the scale's states."""
+    if aux[A_GS_INIT] > 0.5:
+        return (1.0 + aux[A_GS], 1.0 + aux[A_GS + 1], 1.0 + aux[A_GS + 2])
+    return (1.0, 1.0, 1.0)
 
 
 @kernel

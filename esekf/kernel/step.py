@@ -25,7 +25,7 @@ from esekf.kernel.models_mag import mag_blocks, record_offset
 from esekf.kernel.models_rest import rest_blocks
 from esekf.kernel.predict import predict_blocks
 from esekf.kernel.rot import compose_body, qexp, qnormalize
-from esekf.kernel.state import clear_record, normalize_state, state_q
+from esekf.kernel.state import clear_record, gyr_scale, normalize_state, state_q
 from esekf.kernel.update import BAD, FORCED, GATED
 
 # aid_out[j, AO_CODE] of a measurement the run never reached: at or before the initialisation
@@ -137,10 +137,11 @@ def reported_q(x, aux, p):
     d = p[L.P_IMU_DELAY]
     if d == 0.0 or aux[L.A_INIT] < 0.5:
         return q
+    k = gyr_scale(aux)  # ones without the gyro scale's states
     dq = qexp(
-        (aux[L.A_GYR_LAST] - x[L.X_B]) * d,
-        (aux[L.A_GYR_LAST + 1] - x[L.X_B + 1]) * d,
-        (aux[L.A_GYR_LAST + 2] - x[L.X_B + 2]) * d,
+        k[0] * (aux[L.A_GYR_LAST] - x[L.X_B]) * d,
+        k[1] * (aux[L.A_GYR_LAST + 1] - x[L.X_B + 1]) * d,
+        k[2] * (aux[L.A_GYR_LAST + 2] - x[L.X_B + 2]) * d,
     )
     return qnormalize(compose_body(q, dq, p[L.P_JPL] > 0.5))
 

@@ -16,10 +16,11 @@ touches are multiplied:
 
 A measurement with rows on both blocks would be a new kind here, not a new routine.
 
-With the magnetometer offset's states (:func:`esekf.kernel.cov.offset_on`) every kind
-goes through one generic update of all blocks instead (cov.full_stats / full_update),
-its rows padded to three, with the rows' offset parts ho1, ho2 (zero but for the
-magnetometer): every measurement then corrects the offset through its correlations.
+With the magnetometer offset's or the gyro scale's states (:func:`esekf.kernel.cov.extended`)
+every kind goes through one generic update of all blocks instead (cov.full_stats /
+full_update), its rows padded to three, with the rows' offset parts ho1, ho2 (zero but for
+the magnetometer; no measurement sees the scale directly): every measurement then corrects
+those states through their correlations.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from __future__ import annotations
 from esekf.kernel import cov
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
-from esekf.kernel.layout import A_MO, P_GLOBAL, P_JPL, X_B, X_Q
+from esekf.kernel.layout import A_GS, A_MO, P_GLOBAL, P_JPL, X_B, X_Q
 from esekf.kernel.rot import boxplus
 from esekf.kernel.state import state_q
 
@@ -146,7 +147,7 @@ def _record_and_gate(v, y, m, out, o_innov, o_nis, threshold, timeout, timer, t_
 @kernel
 def _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_slot, threshold, timeout,
                   dt, reopen_spec, gain, aux, ho1, ho2):
-    """:func:`measure` with the offset's states: the same steps on all blocks."""
+    """:func:`measure` with the offset's or the scale's states: the same steps on all blocks."""
     m = 1 if kind == ROWS1 else (2 if kind == ROWS2 else 3)
     if m == 1:
         y = (y[0], 0.0, 0.0)
@@ -168,7 +169,8 @@ def _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_sl
             return BAD, Pb
     Pb, dx = cov.full_update(Pb, M, y, S, Si, gain)
     for i in range(3):
-        aux[A_MO + i] += dx[6 + i]
+        aux[A_MO + i] += dx[6 + i]  # zero without the offset's states (their blocks are)
+        aux[A_GS + i] += dx[9 + i]  # likewise the scale's
     return outcome, inject(x, Pb, dx, p)
 
 
@@ -188,7 +190,7 @@ def measure(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_slot, th
     state holding the offset estimate; ho1, ho2: the offset parts of the rows h1, h2 (ROWS
     kinds; used only with the offset's states).
     """
-    if cov.offset_on(aux):
+    if cov.extended(aux):
         return _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_slot,
                              threshold, timeout, dt, reopen_spec, gain, aux, ho1, ho2)  # fmt: skip
     v, s, s11, s12, s22, S, Si = _stats(Pb, kind, h1, h2, y, r)
