@@ -112,7 +112,7 @@ def test_transition_scale_and_bias_columns_match_finite_differences(error, conve
     v = 1e-4
     aux[L.A_P_KK : L.A_P_KK + 9] = (v * np.eye(3)).ravel()
     P = np.zeros((6, 6))
-    _, Pb, _, B = predict_blocks(x, cov.load(P, aux), aux, p, _t(gyr), dt)
+    _, Pb, _, B, _ = predict_blocks(x, cov.load(P, aux), aux, p, _t(gyr), dt)
     Ck = np.reshape(Pb[6], (3, 3)) / v
     q_hat = step_q(b, s)
     h = 1e-6
@@ -301,3 +301,26 @@ def test_off_is_the_filter_without_the_states(sim_scale):
     assert np.array_equal(base.q_wb, off.q_wb)
     f = _stepped(sim_scale.log, FilterConfig(gyr_scale_rw=0.01))
     assert not np.any(f._aux[L.A_GS : L.A_P_OK + 9])
+
+
+@pytest.mark.parametrize("source", ["sim", "broad"])
+def test_smoother_with_scale_states_keeps_a_positive_covariance(sim_scale, source, request):
+    """The smoother runs on [dtheta, db] with the scale taken as known: the prior it is given
+    must be F P F^T plus a positive part, or its covariance goes negative (it did on BROAD's
+    trial 01: NaN sigmas). Its sigmas finite and positive; on the simulated scale error it
+    keeps what the states give (the smoother without them errs by degrees)."""
+    from esekf.smoother import smooth
+
+    if source == "sim":
+        log, cfg = sim_scale.log, FilterConfig(**ON)
+    else:  # the whole trial: its first 60 s alone stayed positive before the fix
+        from esekf.readers import read_log
+
+        log = read_log(request.getfixturevalue("broad_dir") / "01_undisturbed_slow_rotation_A.mat")
+        cfg = FilterConfig(gyr_scale_sigma=0.01)
+    with np.errstate(invalid="raise"):
+        s = smooth(log, cfg)
+    assert np.all(np.isfinite(s.sigma)) and np.all(s.sigma > 0.0)
+    if source == "sim":
+        without = _incl_rms(smooth(log, FilterConfig()), sim_scale)
+        assert _incl_rms(s, sim_scale) < 0.2 * without

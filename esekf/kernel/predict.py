@@ -61,8 +61,11 @@ def _turn(aux, at, M):
 def predict_blocks(x, Pb, aux, p, gyr, dt):
     """Nominal q <- q (x) Exp((w_m - b) dt) (Hamilton; JPL: Exp (x)_J q), b <- b; and
     P <- F P F^T + Q with Q from the noise densities and this step's dt. Returns
-    (flags, P, A, B), F = [[A, B], [0, I]] (the smoother needs F; the filter drops it; with
-    the scale's states B is the bias's column, the scale taken as known there).
+    (flags, P, A, B, P6), F = [[A, B], [0, I]] and P6 the prior for the smoother, which
+    needs F and P6 and runs on [dtheta, db] alone (the filter drops them). With the scale's
+    states B is the bias's column and P6 the prior with the scale taken as known, F P F^T + Q
+    on [dtheta, db]: the stored prior must be F P F^T plus a positive semi-definite part for
+    the smoother's covariance to stay positive, and the scale's cross terms are not one.
 
     Sola (2017) sec. 5.4.1 eq. (260); F and Q: sec. 5.4.3 eqs. (269)-(271) (local), sec. 7.2
     (global); Q's blocks are the first-order integrals of the white gyro noise and the bias
@@ -83,7 +86,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         flags |= L.F_GYR_SAT
         noise_scale = 10.0  # a clipped rate is a lower bound: trust it far less
     if not (dt > 0.0) or not math.isfinite(dt):
-        return flags | L.F_DT_BAD, Pb, EYE3, ZERO33
+        return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
     aux[L.A_MAG_DT] += dt
     aux[L.A_CLOCK] += dt  # the aiding streams' gate timers run on it
     jpl = p[L.P_JPL] > 0.5
@@ -109,7 +112,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
               Ptk, Pbk, Pkk, Pok)  # fmt: skip
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
-        return flags | L.F_DT_BAD, Pb, EYE3, ZERO33
+        return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
     u = (w0, w1, w2)  # w_m - b
     k = (1.0, 1.0, 1.0)
@@ -128,10 +131,14 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         # d omega = diag(u) ds - diag(1 + s) db, and B maps -d omega (see the module docstring)
         Ck = m3.scale(-1.0, _mul_diag(B, u))
         B = _mul_diag(B, k)
+    P0 = Pb
     if p[L.P_GLOBAL] > 0.5:
-        Pb = cov.predict_world(Pb, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)  # A = I
+        Pb = cov.predict_world(P0, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)  # A = I
     else:
-        Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)
+        Pb = cov.predict(P0, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)
+    P6 = Pb
+    if sc:  # (the filter's own step drops P6: the compiler leaves this out there)
+        P6 = cov.predict(P0, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, False)
     q = compose_body(q, dq, jpl)
     for i in range(4):
         x[L.X_Q + i] = q[i]
@@ -146,4 +153,4 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     changed, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
     if changed:
         flags |= L.F_COV_CLAMPED
-    return flags, Pb, A, B
+    return flags, Pb, A, B, P6

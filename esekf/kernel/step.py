@@ -43,7 +43,7 @@ __all__ = [
 @kernel
 def predict(x, P, aux, p, gyr, dt):
     """Propagate over dt with this gyro sample (see predict.predict_blocks); returns flags."""
-    f, Pb, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
     cov.store(P, aux, Pb)
     normalize_state(x)
     return f
@@ -162,7 +162,7 @@ def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par,
         for j in range(j0, j1):
             aid_out[j, L.AO_CODE] = AID_NOT_APPLIED
         return initialize(x, P, aux, p, gyr, acc, mag, has_mag) | (0 if has_mag else L.F_MAG_NONE)
-    flags, Pb, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    flags, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
     flags, Pb = _imu_updates(x, Pb, aux, rec, p, gyr, acc, mag, has_mag, dt, flags)
     flags, Pb = _aid_updates(x, Pb, aux, p, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, flags)
     cov.store(P, aux, Pb)
@@ -189,8 +189,8 @@ def step_recording(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, x_prior, P_pri
                 P_prior[i, j] = P[i, j]
                 F[i, j] = 1.0 if i == j else 0.0
         return f
-    flags, Pb, A, B = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
-    cov.store(P_prior, aux, Pb)
+    flags, Pb, A, B, P6 = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    cov.store(P_prior, aux, P6)  # the aux blocks it writes are overwritten by the final store
     for i in range(L.N_X):
         x_prior[i] = x[i]
     for i in range(L.N_ERR):
