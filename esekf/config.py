@@ -74,7 +74,11 @@ class FilterConfig:
     # Gyro scale-factor correction s as error states, per axis omega = (1 + s) (w_m - b)
     # (esekf.kernel.predict): prior std of each component, dimensionless (0.02: the 2 % a
     # consumer MEMS gyro's datasheet allows; tactical grades 1e-4). Observable only while
-    # the body turns. 0: no scale states (the filter is exactly the one without them)
+    # the body turns. 0: no scale states (the filter is exactly the one without them). Off
+    # by default: it learns whatever the accelerometer's errors make of fast turns, and a
+    # systematic one (a lever arm's centripetal acceleration on a real rig) becomes a wrong
+    # scale (10 % on BROAD's trial 32); on a gyro whose scale is already good (a tactical
+    # grade) a wide prior lets linear accelerations in the same way
     gyr_scale_sigma: float = 0.0
     # 1/sqrt(s), random walk of the scale correction (temperature drift); 0: a constant
     gyr_scale_rw: float = 0.0
