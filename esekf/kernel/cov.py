@@ -116,12 +116,12 @@ def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
     Q is passed as its blocks: q_tt I, the cross block q_tb B (the bias noise enters the
     attitude error through B while it integrates over the step), q_bb I, q_oo I and q_kk I.
     """
+    if sc:
+        return _predict_scale(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
     Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     Pbt = m3.t(Ptb)
     C = m3.axpy(1.0, m3.mul(B, Pbt), m3.mul(A, Ptt))  # A Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), m3.mul(A, Ptb))  # A Ptb + B Pbb
-    if sc:
-        return _predict_scale(Pb, C, D, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
     Ntt = m3.add_diag(m3.mul_t_sym(C, A, D, B), q_tt)  # C A^T + D B^T, symmetric
     if off:
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), m3.mul(A, Pto))  # A Pto + B Pbo
@@ -130,12 +130,13 @@ def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
 
 
 @kernel
-def _predict_scale(Pb, C, D, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk):
-    """:func:`predict`'s rows with the scale's states, given its C = A Ptt + B Pbt and
-    D = A Ptb + B Pbb: the attitude's row of F P is [C + Ck Pkt, D + Ck Pkb, A Pto + B Pbo +
-    Ck Pko, A Ptk + B Pbk + Ck Pkk], and F P F^T's attitude block that row times
-    [A, B, 0, Ck]^T."""
-    _, _, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+def _predict_scale(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk):
+    """:func:`predict` with the scale's states: the attitude's row of F P is
+    [A Ptt + B Pbt + Ck Pkt, A Ptb + B Pbb + Ck Pkb, A Pto + B Pbo + Ck Pko,
+    A Ptk + B Pbk + Ck Pkk], and F P F^T's attitude block that row times [A, B, 0, Ck]^T."""
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    C = m3.axpy(1.0, m3.mul(B, m3.t(Ptb)), m3.mul(A, Ptt))
+    D = m3.axpy(1.0, m3.mul(B, Pbb), m3.mul(A, Ptb))
     Ct = m3.axpy(1.0, m3.mul(Ck, m3.t(Ptk)), C)
     Dt = m3.axpy(1.0, m3.mul(Ck, m3.t(Pbk)), D)
     Tk = m3.axpy(1.0, m3.mul(Ck, Pkk), m3.axpy(1.0, m3.mul(B, Pbk), m3.mul(A, Ptk)))
@@ -152,11 +153,11 @@ def _predict_scale(Pb, C, D, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk):
 def predict_world(Pb, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
     """:func:`predict` for A = I, the global error's transition (Sola 2017 sec. 7.2.3): the
     three products with A left out."""
+    if sc:
+        return _predict_scale(Pb, EYE9, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
     Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     C = m3.axpy(1.0, m3.mul(B, m3.t(Ptb)), Ptt)  # Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), Ptb)  # Ptb + B Pbb
-    if sc:
-        return _predict_scale(Pb, C, D, EYE9, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
     Ntt = m3.add_diag(m3.add_mul_t_sym(C, D, B), q_tt)  # C + D B^T, symmetric
     if off:
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), Pto)  # Pto + B Pbo

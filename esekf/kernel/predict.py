@@ -89,7 +89,6 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
     aux[L.A_MAG_DT] += dt
     aux[L.A_CLOCK] += dt  # the aiding streams' gate timers run on it
-    jpl = p[L.P_JPL] > 0.5
     ng2 = (gyr_density(aux, p) * noise_scale) ** 2  # gyr_noise, or as measured at rest
     nb2 = p[L.P_GYR_BIAS_RW] ** 2
     q_bb = nb2 * dt
@@ -114,11 +113,11 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
-    u = (w0, w1, w2)  # w_m - b
-    k = (1.0, 1.0, 1.0)
     if sc:
-        k = gyr_scale(aux)
-        w0, w1, w2 = k[0] * w0, k[1] * w1, k[2] * w2
+        # its own path, so that the filter without the scale's states keeps its arithmetic
+        # (fusions of multiplies and adds depend on the surrounding code)
+        return _predict_scaled(x, Pb, aux, p, dt, flags, (w0, w1, w2), ng2, nb2, q_bb, q_oo, off, var_off,
+                               q_kk, var_sc)  # fmt: skip
     th = (w0 * dt, w1 * dt, w2 * dt)
     # white rate noise growing with |w - b|: q_tt gains (k |w - b|)^2 dt
     kr = p[L.P_GYR_RATE_NOISE]
@@ -126,19 +125,43 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     dq = qexp(th[0], th[1], th[2])
     q = state_q(x)
     A, B = transition(q, th, dq, dt, p)
-    Ck = ZERO33
-    if sc:
-        # d omega = diag(u) ds - diag(1 + s) db, and B maps -d omega (see the module docstring)
-        Ck = m3.scale(-1.0, _mul_diag(B, u))
-        B = _mul_diag(B, k)
-    P0 = Pb
     if p[L.P_GLOBAL] > 0.5:
-        Pb = cov.predict_world(P0, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)  # A = I
+        Pb = cov.predict_world(Pb, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, ZERO33, 0.0, False)  # A = I
     else:
-        Pb = cov.predict(P0, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, sc)
-    P6 = Pb
-    if sc:  # (the filter's own step drops P6: the compiler leaves this out there)
-        P6 = cov.predict(P0, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, False)
+        Pb = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, ZERO33, 0.0, False)
+    flags, Pb = _finish(x, Pb, aux, p, q, dq, A, flags, off, var_off, False, var_sc)
+    return flags, Pb, A, B, Pb
+
+
+@kernel
+def _predict_scaled(x, Pb, aux, p, dt, flags, u, ng2, nb2, q_bb, q_oo, off, var_off, q_kk, var_sc):
+    """:func:`predict_blocks` from the rate on, with the scale's states: u = w_m - b."""
+    k = gyr_scale(aux)
+    w0, w1, w2 = k[0] * u[0], k[1] * u[1], k[2] * u[2]
+    th = (w0 * dt, w1 * dt, w2 * dt)
+    kr = p[L.P_GYR_RATE_NOISE]
+    q_tt = (ng2 + kr * kr * (w0 * w0 + w1 * w1 + w2 * w2)) * dt + nb2 * dt * dt * dt / 3.0
+    dq = qexp(th[0], th[1], th[2])
+    q = state_q(x)
+    A, B = transition(q, th, dq, dt, p)
+    # d omega = diag(u) ds - diag(1 + s) db, and B maps -d omega (see the module docstring)
+    Ck = m3.scale(-1.0, _mul_diag(B, u))
+    B = _mul_diag(B, k)
+    if p[L.P_GLOBAL] > 0.5:
+        P1 = cov.predict_world(Pb, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, True)  # A = I
+    else:
+        P1 = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, True)
+    # the smoother's prior, the scale taken as known (the filter's own step drops it)
+    P6 = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, False)
+    flags, P1 = _finish(x, P1, aux, p, q, dq, A, flags, off, var_off, True, var_sc)
+    return flags, P1, A, B, P6
+
+
+@kernel
+def _finish(x, Pb, aux, p, q, dq, A, flags, off, var_off, sc, var_sc):
+    """The nominal attitude turned by dq, the accelerometer's low-pass turned with the body,
+    and the covariance guarded; returns (flags, P)."""
+    jpl = p[L.P_JPL] > 0.5
     q = compose_body(q, dq, jpl)
     for i in range(4):
         x[L.X_Q + i] = q[i]
@@ -153,4 +176,4 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     changed, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
     if changed:
         flags |= L.F_COV_CLAMPED
-    return flags, Pb, A, B, P6
+    return flags, Pb
