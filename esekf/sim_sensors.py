@@ -36,14 +36,16 @@ SENSORS: dict[str, SimConfig] = {
     # A navigation-grade unit on a test bench: 1 kHz, quiet, calibrated magnetometer in uT.
     "tactical-1000hz": SimConfig(
         rate_hz=1000.0, gyr_noise=3e-6, gyr_bias_rw=2e-7, gyr_bias0_sigma=2e-4,
-        gyr_scale_error=(1e-4, -8e-5, 1.2e-4), acc_noise=_acc_std(30.0, 1000.0), mag_noise=0.05, mag_norm=48.0, mag_dip_deg=62.0,
+        gyr_scale_error=(1e-4, -8e-5, 1.2e-4), acc_noise=_acc_std(30.0, 1000.0),
+        mag_noise=0.05, mag_norm=48.0, mag_dip_deg=62.0,
         max_rate=1.5, lin_acc_episodes=2, lin_acc_amplitude=2.0,
     ),
     # An industrial AHRS module: 400 Hz, normalised magnetometer (the Earth field near 1 a.u.),
     # small hard iron, linear accelerations of a vehicle.
     "industrial-400hz-au": SimConfig(
         rate_hz=400.0, gyr_noise=1.75e-4, gyr_bias_rw=5e-6, gyr_bias0_sigma=0.003,
-        gyr_scale_error=(0.003, -0.002, 0.0025), acc_noise=_acc_std(60.0, 400.0), mag_noise=0.15, mag_norm=50.0, mag_dip_deg=67.0,
+        gyr_scale_error=(0.003, -0.002, 0.0025), acc_noise=_acc_std(60.0, 400.0),
+        mag_noise=0.15, mag_norm=50.0, mag_dip_deg=67.0,
         mag_unit="au", mag_hard_iron_ut=(3.0, -2.0, 4.0), lin_acc_episodes=3,
         lin_acc_amplitude=3.0, max_rate=2.0,
     ),
@@ -70,7 +72,8 @@ SENSORS: dict[str, SimConfig] = {
     # Earth field, soft iron, disturbances when passing steel, a recorder that drops samples.
     "robot-100hz-tesla": SimConfig(
         rate_hz=100.0, gyr_noise=3e-4, gyr_bias_rw=4e-5, gyr_bias0_sigma=0.015,
-        gyr_scale_error=(0.01, -0.008, 0.012), acc_noise=_acc_std(300.0, 100.0), mag_noise=0.5, mag_norm=50.0, mag_dip_deg=66.0,
+        gyr_scale_error=(0.01, -0.008, 0.012), acc_noise=_acc_std(300.0, 100.0),
+        mag_noise=0.5, mag_norm=50.0, mag_dip_deg=66.0,
         mag_unit="T", mag_hard_iron_ut=(70.0, -60.0, 40.0),
         mag_soft_iron=(0.1, -0.06, 0.05, 0.03, -0.02, 0.04), mag_disturbances=2,
         mag_disturbance_ut=15.0, stamp_repeats=3, dropped=3, dropped_s=0.5,
