@@ -71,6 +71,17 @@ class FilterConfig:
     # rad/s/sqrt(Hz), the least white noise density the rest measurement may give: a gyro
     # whose quantisation hides its noise at rest must not read as noiseless
     gyr_noise_min: float = 1e-06
+    # Gyro scale-factor correction s as error states, per axis omega = (1 + s) (w_m - b)
+    # (esekf.kernel.predict): prior std of each component, dimensionless (0.02: the 2 % a
+    # consumer MEMS gyro's datasheet allows; tactical grades 1e-4). Observable only while
+    # the body turns. 0: no scale states (the filter is exactly the one without them). Off
+    # by default: it learns whatever the accelerometer's errors make of fast turns, and a
+    # systematic one (a lever arm's centripetal acceleration on a real rig) becomes a wrong
+    # scale (10 % on BROAD's trial 32); on a gyro whose scale is already good (a tactical
+    # grade) a wide prior lets linear accelerations in the same way
+    gyr_scale_sigma: float = 0.0
+    # 1/sqrt(s), random walk of the scale correction (temperature drift); 0: a constant
+    gyr_scale_rw: float = 0.0
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration

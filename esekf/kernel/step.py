@@ -25,7 +25,7 @@ from esekf.kernel.models_mag import mag_blocks, record_offset
 from esekf.kernel.models_rest import rest_blocks
 from esekf.kernel.predict import predict_blocks
 from esekf.kernel.rot import compose_body, qexp, qnormalize
-from esekf.kernel.state import clear_record, normalize_state, state_q
+from esekf.kernel.state import clear_record, gyr_scale, normalize_state, state_q
 from esekf.kernel.update import BAD, FORCED, GATED
 
 # aid_out[j, AO_CODE] of a measurement the run never reached: at or before the initialisation
@@ -43,7 +43,7 @@ __all__ = [
 @kernel
 def predict(x, P, aux, p, gyr, dt):
     """Propagate over dt with this gyro sample (see predict.predict_blocks); returns flags."""
-    f, Pb, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
     cov.store(P, aux, Pb)
     normalize_state(x)
     return f
@@ -137,10 +137,11 @@ def reported_q(x, aux, p):
     d = p[L.P_IMU_DELAY]
     if d == 0.0 or aux[L.A_INIT] < 0.5:
         return q
+    k = gyr_scale(aux)  # ones without the gyro scale's states
     dq = qexp(
-        (aux[L.A_GYR_LAST] - x[L.X_B]) * d,
-        (aux[L.A_GYR_LAST + 1] - x[L.X_B + 1]) * d,
-        (aux[L.A_GYR_LAST + 2] - x[L.X_B + 2]) * d,
+        k[0] * (aux[L.A_GYR_LAST] - x[L.X_B]) * d,
+        k[1] * (aux[L.A_GYR_LAST + 1] - x[L.X_B + 1]) * d,
+        k[2] * (aux[L.A_GYR_LAST + 2] - x[L.X_B + 2]) * d,
     )
     return qnormalize(compose_body(q, dq, p[L.P_JPL] > 0.5))
 
@@ -161,7 +162,7 @@ def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par,
         for j in range(j0, j1):
             aid_out[j, L.AO_CODE] = AID_NOT_APPLIED
         return initialize(x, P, aux, p, gyr, acc, mag, has_mag) | (0 if has_mag else L.F_MAG_NONE)
-    flags, Pb, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    flags, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
     flags, Pb = _imu_updates(x, Pb, aux, rec, p, gyr, acc, mag, has_mag, dt, flags)
     flags, Pb = _aid_updates(x, Pb, aux, p, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, flags)
     cov.store(P, aux, Pb)
@@ -188,8 +189,8 @@ def step_recording(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, x_prior, P_pri
                 P_prior[i, j] = P[i, j]
                 F[i, j] = 1.0 if i == j else 0.0
         return f
-    flags, Pb, A, B = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
-    cov.store(P_prior, aux, Pb)
+    flags, Pb, A, B, P6 = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    cov.store(P_prior, aux, P6)  # the aux blocks it writes are overwritten by the final store
     for i in range(L.N_X):
         x_prior[i] = x[i]
     for i in range(L.N_ERR):
