@@ -147,7 +147,9 @@ def test_calibrate_then_replay_with_the_profile_fixes_an_uncalibrated_magnetomet
     assert "ellipsoid fit" in p.stdout
     profile = tomllib.loads((tmp_path / "sensor.toml").read_text())
     assert set(profile) == {"filter", "sensor"}
-    raw = run_cli(["replay", b, "--rerun", "none"], cwd=tmp_path, timeout=600)
+    # the raw field as it comes, without the filter's own online hard-iron fit
+    (tmp_path / "no_fit.toml").write_text("[filter]\nmag_iron_tau = 0.0\n")
+    raw = run_cli(["replay", b, "--rerun", "none", "--config", "no_fit.toml"], cwd=tmp_path, timeout=600)
     cal = run_cli(["replay", b, "--rerun", "none", "--config", "sensor.toml"], cwd=tmp_path, timeout=600)
     assert raw.returncode == 0 and cal.returncode == 0, raw.stderr + cal.stderr
     # uncalibrated, the field's direction is off by tens of degrees (see the first test)

@@ -128,7 +128,7 @@ def test_writing_estimates_as_csv_needs_no_copy_of_the_columns(tmp_path: Path, m
 # The bytes per sample each field of Results must hold (float64 unless said): the attitude (4),
 # bias (3), sigmas (6), flags (uint32), the accelerometer's innovation (2), NIS and sigma, the
 # magnetometer's innovation (2), NIS, norm and dip deviations; the offset and its sigma (3 + 3)
-# only with the offset's states.
+# only with the offset's states or the hard-iron fit.
 RESULTS_BYTES = 8 * (4 + 3 + 6) + 4 + 8 * (2 + 1 + 1) + 8 * (2 + 1 + 1 + 1)
 OFFSET_BYTES = 8 * (3 + 3)
 
@@ -144,7 +144,8 @@ def test_a_run_holds_its_results_and_the_time_steps_only(logs, offset, monkeypat
     from esekf.run import run_filter
 
     monkeypatch.setattr(run, "CHUNK", WINDOW)  # the record rows' scratch: a constant
-    config = FilterConfig(mag_offset_sigma=0.5 if offset else 0.0)
+    # the offset's fields are held with its states or with the hard-iron fit (the default)
+    config = FilterConfig(mag_offset_sigma=0.5) if offset else FilterConfig(mag_iron_tau=0.0)
     run_filter(logs[SHORT][0].slice(0, 100), config)  # the compiled loop, loaded
     peaks = {}
     for n, (log, _) in logs.items():

@@ -14,7 +14,7 @@ import pytest
 from step_api import step_attitudes
 
 import quatlib
-from esekf.config import FilterConfig, load_config
+from esekf.config import FilterConfig
 from esekf.kernel import layout as L
 from esekf.kernel.hardiron import iron_correct, iron_feed, iron_solve
 from esekf.metrics import error_angles_deg
@@ -169,7 +169,5 @@ def test_step_api_gives_the_whole_log_run_with_the_fit(sim_iron):
     np.testing.assert_array_equal(step_attitudes(log, IRON), whole.q_wb)
 
 
-def test_the_raw_mag_profile_is_the_defaults():
-    """The fit ships on; the profile that turned it on before is kept as an alias of them."""
+def test_the_fit_ships_on():
     assert FilterConfig().mag_iron_tau > 0.0
-    assert load_config("raw-mag") == FilterConfig()

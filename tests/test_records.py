@@ -42,7 +42,8 @@ def same(a: np.ndarray, b: np.ndarray) -> bool:
 
 @pytest.mark.parametrize("offset_sigma", [0.0, 1.0])
 def test_record_fields_are_the_kernel_rows(sim, offset_sigma):
-    config = FilterConfig(mag_offset_sigma=offset_sigma)
+    # without the offset's states and without the hard-iron fit, which records its offset there
+    config = FilterConfig(mag_offset_sigma=offset_sigma, mag_iron_tau=0.0 if offset_sigma == 0.0 else 300.0)
     rows = kernel_rows(sim.log, config)
     r = run_filter(sim.log, config, aids=())
     assert np.count_nonzero(r.mag_nis) > 1000 and np.count_nonzero(r.acc_nis) > 1000
