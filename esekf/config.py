@@ -77,8 +77,8 @@ class FilterConfig:
     # the body turns. 0: no scale states (the filter is exactly the one without them). Off
     # by default: it learns whatever the accelerometer's errors make of fast turns, and a
     # systematic one (a lever arm's centripetal acceleration on a real rig) becomes a wrong
-    # scale (10 % on BROAD's trial 32); on a gyro whose scale is already good (a tactical
-    # grade) a wide prior lets linear accelerations in the same way
+    # scale; on a gyro whose scale is already good (a tactical grade) a wide prior lets
+    # linear accelerations turn into scale the same way
     gyr_scale_sigma: float = 0.0
     # 1/sqrt(s), random walk of the scale correction (temperature drift); 0: a constant
     gyr_scale_rw: float = 0.0
