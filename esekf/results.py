@@ -109,7 +109,8 @@ class Records:
     def for_params(cls, n: int, p: np.ndarray) -> Records:
         """Records for a run with the kernel's parameter vector ``p`` (the offset's columns
         where the kernel fills them)."""
-        return cls(n, offset=bool(p[layout.P_MAG_OFFSET_SIGMA] > 0.0 or p[layout.P_MAG_IRON_TAU] > 0.0))
+        iron = p[layout.P_MAG_IRON_TAU] > 0.0 and p[layout.P_USE_MAG] > 0.5  # the fit needs the field
+        return cls(n, offset=bool(p[layout.P_MAG_OFFSET_SIGMA] > 0.0 or iron))
 
     def store(self, i0: int, rows: np.ndarray) -> None:
         """The kernel's rows of samples i0, i0 + 1, ... (shape (m, N_REC), C order)."""
