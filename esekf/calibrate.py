@@ -15,7 +15,11 @@
   turns about one axis only (a ground robot) sees the offset along that axis not at all:
   the hard iron is then fitted in the plane of the turn (a circle) and said so.
 - **Lag**: the magnetometer's lag behind the gyro (esekf.mag_delay), on the calibrated field.
-- **Timing**: the sample rate, the jitter of the periods, and the gaps.
+- **Timing**: the sample rate, the jitter of the periods, and the gaps. Jitter of the stamps
+  about an even sampling (:func:`stamp_jitter`) makes the integrated rate wrong by
+  w (e_k - e_k-1) per sample; it goes into ``gyr_rate_noise`` as the white term j sqrt(rate)
+  that field's comment gives. Periods that truly vary (with exact stamps) cost nothing and
+  are left out.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import numpy as np
 from esekf.log import ImuLog
 from esekf.sensor import SensorCalibration
 
-__all__ = ["Calibration", "MagFit", "calibrate", "find_rest", "fit_magnetometer"]
+__all__ = ["Calibration", "MagFit", "calibrate", "find_rest", "fit_magnetometer", "stamp_jitter"]
 
 N_CELLS = 48
 MIN_COVERAGE_ELLIPSOID = 0.5
@@ -64,6 +68,29 @@ class Calibration:
     mag: MagFit | None = None
     rest_s: float = 0.0
     notes: tuple[str, ...] = field(default=())  # what could not be read, and why
+
+
+def stamp_jitter(t_ns: np.ndarray) -> float:
+    """The std (s) of the stamps' error about an even sampling, 0 where none is seen.
+
+    With stamps t_k = k T + e_k (e white, std j) the periods d_k = T + e_k - e_k-1 have
+    variance 2 j^2 and lag-one autocovariance -j^2; periods that vary independently (exact
+    stamps of an irregular sampling) have none. So j^2 is minus the lag-one autocovariance,
+    counted only where it stands out of its sampling error (about var / sqrt(n)). Gaps
+    (periods over three times the median) are left out."""
+    dt = np.diff(np.asarray(t_ns, dtype=np.int64)).astype(float) * 1e-9
+    if dt.size < 20:
+        return 0.0
+    period = float(np.median(dt))
+    d = dt[dt < 3.0 * period]
+    if d.size < 20:
+        return 0.0
+    d = d - d.mean()
+    c0 = float(np.mean(d * d))
+    c1 = float(np.mean(d[1:] * d[:-1]))
+    if c0 <= 0.0 or -c1 < 4.0 * c0 / np.sqrt(d.size):
+        return 0.0
+    return float(np.sqrt(-c1))
 
 
 def _moving_std(x: np.ndarray, w: int) -> np.ndarray:
@@ -282,16 +309,25 @@ def calibrate(logs: list[ImuLog]) -> Calibration:
     filt: dict[str, float] = {}
 
     # -- timing -----------------------------------------------------------------------------
+    stamp_j = []
     for log in logs:
         dt = np.diff(log.t_ns) * 1e-9
         period = float(np.median(dt))
         jitter = float(np.std(dt[dt < 3 * period]))
         gaps = int(np.count_nonzero(dt > 3 * period))
+        sj = stamp_jitter(log.t_ns)
+        stamp_j.append(sj)
         report.append(
             f"timing {log.name}: {1 / period:.2f} Hz, period jitter {1e3 * jitter:.3g} ms "
             f"({100 * jitter / period:.1f} % of a period), {gaps} gap(s) over 3 periods"
+            + (f", stamps jittered by {1e3 * sj:.3g} ms about an even sampling" if sj > 0 else "")
             + (f", {len(log.repairs)} repair(s)" if log.repairs else "")
         )
+    if max(stamp_j) > 0.0:
+        from esekf.config import FilterConfig
+
+        j = float(np.sqrt(np.mean(np.square(stamp_j))))
+        filt["gyr_rate_noise"] = float(np.hypot(FilterConfig().gyr_rate_noise, j * np.sqrt(rate)))
 
     # -- rest: gyro bias and noise ------------------------------------------------------------
     rests = [find_rest(log) for log in logs]

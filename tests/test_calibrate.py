@@ -168,3 +168,36 @@ def test_info_suggests_calibrate_for_an_uncalibrated_magnetometer_only(tmp_path)
     p = run_cli(["info", good], cwd=tmp_path, timeout=600)
     line = next(x for x in p.stdout.splitlines() if x.startswith("mag cal"))
     assert "looks calibrated" in line, line
+
+
+def _stamps(n: int, period_s: float, seed: int, stamp_std: float = 0.0,
+            period_std: float = 0.0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(np.full(n, period_s) + rng.normal(0.0, period_std, n))
+    return np.round((t + rng.normal(0.0, stamp_std, n)) * 1e9).astype(np.int64)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stamp_jitter_is_told_from_truly_irregular_periods(seed):
+    from esekf.calibrate import stamp_jitter
+
+    # stamps jittered about an even 200 Hz: the error's std is recovered
+    j = stamp_jitter(_stamps(20000, 0.005, seed, stamp_std=3e-4))
+    assert j == pytest.approx(3e-4, rel=0.1)
+    # the same spread of periods, from periods that truly vary with exact stamps: nothing to
+    # add to the rate noise (the integration uses the right period)
+    assert stamp_jitter(_stamps(20000, 0.005, seed, period_std=3e-4 * np.sqrt(2))) == 0.0
+    assert stamp_jitter(_stamps(20000, 0.005, seed)) == 0.0
+
+
+def test_calibrate_adds_the_stamp_jitter_to_the_rate_noise():
+    from esekf.config import FilterConfig
+
+    even = calibrate([simulate(CONSUMER).log])
+    assert "gyr_rate_noise" not in even.filter
+    jittered = simulate(replace(CONSUMER, stamp_jitter_s=5e-4))
+    cal = calibrate([jittered.log])
+    term = 5e-4 * np.sqrt(CONSUMER.rate_hz)
+    want = np.hypot(FilterConfig().gyr_rate_noise, term)
+    assert cal.filter["gyr_rate_noise"] == pytest.approx(want, rel=0.15)
+    assert any("stamps jittered" in line for line in cal.report)
