@@ -21,7 +21,8 @@ Read off one or more logs of the same sensor what needs no ground truth, and wri
 sensor profile that `esekf replay --config PROFILE.toml` (and every other command) takes:
 
   [filter]  gyr_noise and zru_noise from the rests (and gyr_bias_rw when a rest lasts a
-            minute or more: Allan deviation), mag_delay when the magnetometer's lag shows
+            minute or more: Allan deviation), mag_delay when the magnetometer's lag shows,
+            gyr_rate_noise when the stamps are jittered about an even sampling
   [sensor]  the magnetometer's hard and soft iron (an ellipsoid fit; removed from the field
             before the filter), and the gyro bias at rest (written commented out: a turn-on
             bias rarely repeats between power-ups; uncomment it where it does)
