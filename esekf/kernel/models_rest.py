@@ -17,7 +17,7 @@ def rest_blocks(x, Pb, aux, rec, p, gyr, acc, dt):
     Rest: the gyro and accelerometer stay within rest_gyr / rest_acc of their low-pass
     (time constant rest_tau) and the low-passed rate stays below rest_max_rate, for at
     least rest_time seconds. This is what lets the bias be learned, and the gyro's white noise
-be measured (esekf.kernel.adapt). Returns (flags, P).
+    be measured (esekf.kernel.adapt). Returns (flags, P).
     """
     if not (finite3(gyr) and acc_usable(acc, p)) or not (dt > 0.0):
         # An unusable sample says nothing about rest: skip it without feeding the low-passes
