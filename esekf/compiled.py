@@ -124,7 +124,15 @@ def load(
     """Load (or compile) what a filter run needs, saying so on stream (default stderr; a
     terminal only, as the progress bars) when it compiles. smoother: also what
     esekf.smoother.smooth needs; csv: also what writing estimates to CSV needs. enabled:
-    False for --quiet."""
+    False for --quiet.
+
+    Where the native library (esekf.native) is there, a run without the smoother loads
+    nothing else; where it is not, this run writes it after numba has loaded or compiled
+    the filter (the notice then also covers that)."""
+    from esekf import native
+
+    if not smoother and native.library() is not None:
+        return  # the native library holds all such a run calls: numba is not even imported
     stream = stream if stream is not None else sys.stderr
     calls = _calls(smoother, csv=csv)
     show = enabled and is_terminal(stream)
@@ -134,8 +142,9 @@ def load(
         stream.flush()
 
     cached = [is_cached(f) for f, _ in calls]
+    build = native.enabled() and native.library() is None
     timer = None
-    if show and False in cached:
+    if show and (False in cached or (build and native_build_possible())):
         notice()
     elif show and None in cached:
         timer = threading.Timer(AFTER_S, notice)
@@ -145,6 +154,17 @@ def load(
         prepare()
         for f, args in calls:
             f(*args)  # type: ignore[operator]
+        if build:
+            from esekf.native_build import build as build_native
+
+            build_native()
     finally:
         if timer is not None:
             timer.cancel()
+
+
+def native_build_possible() -> bool:
+    """Whether this run would write the native library (a C compiler, no earlier failure)."""
+    from esekf.native_build import possible
+
+    return possible()

@@ -83,7 +83,7 @@ class Records:
 
     The kernel writes whole rows into a scratch block; :meth:`store` takes a block's rows
     apart into one array per field (the variances made sigmas on the way; compiled:
-    esekf.kernel.loop.store_records), so a run holds
+    esekf.kernel.loop.store_records, from esekf.native where it can), so a run holds
     the fields it returns and never the (N, N_REC) rows as well. Without the offset's
     states (``offset`` False) the kernel writes zeros there: the offset and its sigma are
     then one read-only row of zeros broadcast to (N, 3), which holds no memory.
@@ -114,8 +114,9 @@ class Records:
 
     def store(self, i0: int, rows: np.ndarray) -> None:
         """The kernel's rows of samples i0, i0 + 1, ... (shape (m, N_REC), C order)."""
-        from esekf.kernel.loop import store_records
+        from esekf.native import entry
 
+        store_records = entry("store_records")
         i1 = i0 + rows.shape[0]
         offset = (self.mag_offset[i0:i1], self.mag_offset_sigma[i0:i1]) if self.offset else _NO_OFFSET
         store_records(

@@ -53,7 +53,7 @@ class AidInputs:
     and one state row per stream."""
 
     def __init__(self, aids: Sequence[AidArrays], n: int) -> None:
-        from esekf.kernel.loop import no_aids
+        from esekf.kernel.arrays import no_aids
 
         self.aids = tuple(aids)
         if not self.aids:
@@ -98,7 +98,9 @@ class AidInputs:
         return self.idx[j0:j1] - i0, self.sid[j0:j1], self.q[j0:j1], self.par, st, out[j0:j1]
 
     def results(self, st: np.ndarray, out: np.ndarray) -> tuple[AidResults, ...]:
-        from esekf.kernel.update import FORCED, GATED, USED
+        if not self.aids:
+            return ()
+        from esekf.kernel.update import FORCED, GATED, USED  # imports numba (the codes live there)
 
         rows = np.empty_like(out)
         rows[self.order] = out  # back to each stream's own order, streams one after another
@@ -143,8 +145,10 @@ def run_arrays(
     unit quaternion is skipped, as one at the initialising sample); Results.aids holds what
     became of each.
     """
-    from esekf.kernel.loop import new_state, run_log, time_steps
+    from esekf.kernel.arrays import new_state, time_steps
+    from esekf.native import entry
 
+    run_log = entry("run_log")
     config = config or FilterConfig()
     t, g, a, m, mn = _as_inputs(t_ns, gyr, acc, mag, mag_new)
     n = t.shape[0]
@@ -240,8 +244,10 @@ def run_batch(
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from esekf.kernel.loop import new_state, run_log, time_steps
+    from esekf.kernel.arrays import new_state, time_steps
+    from esekf.native import entry
 
+    run_log = entry("run_log")
     if not configs:
         raise ValueError("configs: at least one configuration is needed")
     t, g, a, m, mn = _as_inputs(log.t_ns, log.gyr_b, log.acc_b, log.mag_b, log.mag_new)

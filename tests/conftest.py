@@ -7,6 +7,11 @@ from pathlib import Path
 
 import pytest
 
+# The native library (esekf.native) is off unless a test turns it on with a folder of its own:
+# the suite runs numba's code as before and never writes into the user's cache folder.
+os.environ["ESEKF_NATIVE"] = "0"
+os.environ.pop("ESEKF_NATIVE_DIR", None)
+
 BROAD_DIR = Path(
     os.environ.get("ESEKF_BROAD_DIR", Path(__file__).resolve().parents[2] / "shared/data/broad/data_mat")
 )

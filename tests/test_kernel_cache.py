@@ -131,7 +131,9 @@ def test_the_stamp_changes_with_any_source_and_the_numba_version(tmp_path, monke
     assert len(set(stamps)) == 3
     here = cache.stamp()
     cache.stamp.cache_clear()
-    monkeypatch.setattr(cache.numba, "__version__", "0.0.0")
+    from esekf.kernel import sources
+
+    monkeypatch.setattr(sources, "numba_version", lambda: "0.0.0")
     try:
         assert cache.stamp() != here
     finally:

@@ -20,47 +20,12 @@ stale).
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import os
 from pathlib import Path
 
-import numba
+from esekf.kernel.sources import PACKAGE, SOURCES, source_files, stamp
 
-# Not resolved: module files are named the way this one is (a symlinked install compares equal).
-PACKAGE = Path(os.path.abspath(__file__)).parents[1]
-# Every module of the package with cache=True functions, and everything their compiled code
-# reads: the kernel (a folder: all its .py files, since loop.py inlines the rest), and the
-# modules outside it.
-SOURCES = ("kernel", "smoother.py", "mag_delay.py", "writers/csv_format.py")
-
-
-@functools.cache
-def source_files() -> tuple[Path, ...]:
-    """The files the stamp covers, in a fixed order."""
-    files = []
-    for name in SOURCES:
-        path = PACKAGE / name
-        if path.is_dir():
-            files += [path / f for f in os.listdir(path) if f.endswith(".py")]
-        else:
-            files.append(path)
-    return tuple(sorted(files))
-
-
-@functools.cache
-def stamp() -> str:
-    """sha256 of the numba version, the kernel's layout (its parameter slots come from
-    config.py, outside the sources) and each source file's name and bytes (once per process:
-    the compiled code is built from the sources as they were imported)."""
-    from esekf.kernel import layout
-
-    h = hashlib.sha256(numba.__version__.encode())
-    h.update(layout.signature().encode())
-    for f in source_files():
-        h.update(b"\0" + f.relative_to(PACKAGE).as_posix().encode() + b"\0")
-        h.update(f.read_bytes())
-    return h.hexdigest()
+__all__ = ["PACKAGE", "SOURCES", "install", "source_files", "stamp"]
 
 
 def _in_package(py_file: str) -> bool:

@@ -15,35 +15,11 @@ from __future__ import annotations
 import numpy as np
 
 from esekf.kernel import layout as L
+from esekf.kernel.arrays import new_state, no_aids, time_steps
 from esekf.kernel.jit import entry
 from esekf.kernel.step import reported_q, step, step_recording
 
-
-def new_state(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """x, P, aux, rec before the first sample: identity attitude, zero bias, the priors."""
-    x = np.zeros(L.N_X)
-    x[L.X_Q] = 1.0
-    P = np.zeros((L.N_ERR, L.N_ERR))
-    t = slice(L.E_THETA, L.E_THETA + 3)
-    P[t, t] = np.diag([p[L.P_INIT_TILT] ** 2, p[L.P_INIT_TILT] ** 2, p[L.P_INIT_HEADING] ** 2])
-    for i in range(L.E_BIAS, L.E_BIAS + 3):
-        P[i, i] = p[L.P_INIT_BIAS] ** 2
-    return x, P, np.zeros(L.N_AUX), np.zeros(L.N_REC)
-
-
-def no_aids() -> tuple[np.ndarray, ...]:
-    """The aiding arguments of :func:`run_log` for a run without aiding streams."""
-    return (
-        np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 4)),
-        np.zeros((0, L.N_AID_PARAMS)), np.zeros((0, L.N_AID_STATE)), np.zeros((0, L.N_AID_OUT)),
-    )  # fmt: skip
-
-
-def time_steps(t_ns: np.ndarray) -> np.ndarray:
-    """dt (s) into each sample; 0 for the first (it initialises the filter)."""
-    dt = np.zeros(t_ns.shape[0])
-    dt[1:] = np.diff(t_ns).astype(np.float64) * 1e-9
-    return dt
+__all__ = ["new_state", "no_aids", "run_log", "run_log_recording", "store_records", "time_steps"]
 
 
 @entry

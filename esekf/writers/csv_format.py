@@ -15,11 +15,10 @@ from __future__ import annotations
 import numpy as np
 
 from esekf.kernel.jit import compiled, kernel
+from esekf.writers.csv_text import HIGH, LOW, MAX_CELL, arguments, format_rows
 
-__all__ = ["format_rows"]
+__all__ = ["HIGH", "LOW", "MAX_CELL", "arguments", "format_rows"]
 
-LOW, HIGH = 1e-15, 1e16  # the compiled digits' range of |x|
-MAX_CELL = 25  # bytes of the longest compiled cell and its separator ("-1.2345678901234567e-15,")
 
 _U32 = np.uint64(32)
 _M32 = np.uint64(0xFFFFFFFF)
@@ -34,14 +33,6 @@ _POW5_HI = np.array([(5**q) >> 64 for q in range(33)], dtype=np.uint64)
 _POW5_LO = np.array([(5**q) & (2**64 - 1) for q in range(33)], dtype=np.uint64)
 _NAN = np.frombuffer(b"nan", dtype=np.uint8)
 _INF = np.frombuffer(b"inf", dtype=np.uint8)
-
-
-def _fast_range(a: np.ndarray) -> np.ndarray:
-    """Which values the compiled digits cover (the rest: zero, NaN, inf are written there
-    too; anything else goes through Python)."""
-    m = np.abs(a)
-    with np.errstate(invalid="ignore"):
-        return ((m >= LOW) & (m < HIGH)) | (m == 0.0) | ~np.isfinite(a)
 
 
 @kernel
@@ -225,23 +216,3 @@ def _format(block, bits, is_int, fast, extra, extra_at, out):
             out[at] = 44 if col < c - 1 else 10  # "," or "\n"
             at += 1
     return at
-
-
-def format_rows(rows: np.ndarray, is_int: np.ndarray) -> memoryview:
-    """The CSV lines of rows (m, c), float64, C order: ``%d`` in the columns where is_int
-    (c,) is set (their values exact integers), ``%.17g`` elsewhere; ASCII bytes."""
-    args = arguments(rows, is_int)
-    return memoryview(args[-1])[: _format(*args)]
-
-
-def arguments(rows: np.ndarray, is_int: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The compiled formatter's arguments for rows (see :func:`format_rows`), its output
-    buffer last."""
-    fast = _fast_range(rows)
-    fast[:, is_int] = True
-    texts = [b"%.17g" % v for v in rows[~fast].tolist()]
-    extra = np.frombuffer(b"".join(texts), dtype=np.uint8)
-    extra_at = np.zeros(len(texts) + 1, dtype=np.int64)
-    np.cumsum([len(t) for t in texts], out=extra_at[1:])
-    out = np.empty(rows.size * MAX_CELL + extra.shape[0] + 32, dtype=np.uint8)
-    return rows, rows.view(np.uint64), is_int, fast, extra, extra_at, out

@@ -82,7 +82,7 @@ def write_estimates_csv(
     # The table is built and formatted a chunk of rows at a time, so writing needs no copy
     # of the columns; the text comes from compiled code (imported here: reading estimates,
     # or naming the sidecar, needs no numba).
-    from esekf.writers.csv_format import format_rows
+    from esekf.writers.csv_text import format_rows
 
     ints = np.array(is_int)
     block = np.empty((min(n, _CHUNK_ROWS), len(names)))

@@ -1,0 +1,183 @@
+"""Writing the native library esekf.native loads: numba's compiled entry points behind C signatures.
+
+For each entry point (esekf.native.ENTRY_POINTS) a ``numba.cfunc`` is generated whose C
+signature is a pointer and the shape for each array argument (and the scalar itself for a
+scalar one); it rebuilds the arrays with ``numba.carray`` and calls the entry point's
+dispatcher, so the maths has one source and numba's own compiled code for it is what the
+library holds. Each cfunc's LLVM module (the dispatcher's code linked in) is emitted as
+position-independent object code for the host CPU, with the same CPU, features and
+optimisation level numba compiles for, and the objects are linked with the system's C
+compiler into one shared library, together with a small C part: the library's key and
+the few numba runtime hooks the compiled code references on its error path (there they
+flag the error for esekf.native, which raises it).
+
+Any failure (no C compiler, a compile or link error) leaves no library behind: runs then
+use numba's cache, as before.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from esekf import native
+
+__all__ = ["build", "possible", "sample_calls"]
+
+# The C part: the key, and the numba runtime functions the compiled code references but
+# never reaches (numba's helper library is not loaded in a process without numba): the
+# error path's hooks, and the reference counting's release of memory, which arrays made
+# from pointers never own. Each flags an error if reached; the GIL is taken as numba
+# would take it, since the compiled error path then calls the Python C API.
+_RUNTIME_C = """
+#include <stddef.h>
+extern int PyGILState_Ensure(void);
+extern void PyGILState_Release(int);
+const char %(key_symbol)s[] = "%(key)s";
+int %(error_symbol)s = 0;
+void numba_gil_ensure(int *state) { %(error_symbol)s = 1; *state = PyGILState_Ensure(); }
+void numba_gil_release(int *state) { PyGILState_Release(*state); }
+int numba_do_raise(void *exc) { (void)exc; %(error_symbol)s = 1; return 0; }
+void *numba_unpickle(const char *data, int n, const char *hashed) {
+    (void)data; (void)n; (void)hashed; %(error_symbol)s = 1; return NULL;
+}
+void *numba_runtime_build_excinfo_struct(void *gv, void *args) {
+    (void)gv; (void)args; %(error_symbol)s = 1; return NULL;
+}
+void NRT_MemInfo_call_dtor(void *mi) { (void)mi; %(error_symbol)s = 1; }
+void NRT_Free(void *p) { (void)p; %(error_symbol)s = 1; }
+"""
+
+
+def sample_calls() -> dict[str, tuple[object, tuple]]:
+    """Each entry point's dispatcher and arguments of the types runs pass it (those that
+    esekf.compiled loads the filter with)."""
+    from esekf.compiled import _calls
+
+    found = {f: args for f, args in _calls(False, csv=True)}
+    calls = {}
+    for name in native.ENTRY_POINTS:
+        f = native.numba_entry(name)
+        calls[name] = (f, found[f])
+    return calls
+
+
+def _spec(a: object) -> tuple[str, int]:
+    if isinstance(a, np.ndarray):
+        return a.dtype.name, a.ndim
+    for name, kind in (("bool", bool), ("int64", int), ("float64", float)):
+        if isinstance(a, kind):
+            return name, -1
+    raise TypeError(f"an entry point's argument of type {type(a).__name__} has no C form")
+
+
+def _cfunc(name: str, f: object, args: tuple):
+    """The cfunc of entry point name: pointers and shapes in, f's result out."""
+    import numba
+    from numba import types
+
+    params, sig, lines, call = [], [], [], []
+    env: dict = {"carray": numba.carray, "f": f}
+    scalar = {"bool": types.boolean, "int64": types.int64, "float64": types.float64}
+    for k, a in enumerate(args):
+        dt, nd = _spec(a)
+        if nd < 0:
+            params.append(f"s{k}")
+            sig.append(scalar[dt])
+            call.append(f"s{k}")
+            continue
+        dims = [f"n{k}_{d}" for d in range(nd)]
+        params += [f"p{k}", *dims]
+        sig += [types.voidptr, *[types.int64] * nd]
+        env[f"dt{k}"] = np.dtype(dt)
+        lines.append(f"    a{k} = carray(p{k}, ({''.join(d + ', ' for d in dims)}), dt{k})")
+        call.append(f"a{k}")
+    head = f"def native_{name}({', '.join(params)}):\n"
+    src = head + "\n".join(lines) + f"\n    return f({', '.join(call)})\n"
+    exec(compile(src, f"<esekf.native_build {name}>", "exec"), env)
+    res = f(*args)  # the result's type, from the dispatcher (a call over nothing)
+    if res is None:
+        restype, ret = types.void, None
+    elif isinstance(res, (int, np.integer)) and not isinstance(res, (bool, np.bool_)):
+        restype, ret = types.int64, "int64"
+    else:
+        raise TypeError(f"{name}: a result of type {type(res).__name__} has no C form here")
+    cf = numba.cfunc(restype(*sig), nopython=True)(env[f"native_{name}"])
+    return cf, [_spec(a) for a in args], ret
+
+
+def _object_code(cf) -> bytes:
+    """cf's compiled module as position-independent object code for the CPU numba targets."""
+    import llvmlite.binding as ll
+    from numba.core import config
+
+    lib = cf._library
+    cg = lib._codegen
+    target = ll.Target.from_triple(ll.get_process_triple())
+    tm = target.create_target_machine(
+        cpu=cg._get_host_cpu_name(), features=cg._tm_features, opt=config.OPT, reloc="pic",
+        codemodel="default",
+    )  # fmt: skip
+    return tm.emit_object(lib._final_module)
+
+
+def _compiler() -> str | None:
+    return shutil.which(os.environ.get("CC") or "cc")
+
+
+def possible(k: str | None = None) -> bool:
+    """Whether :func:`build` would try: a C compiler, and no earlier failure for key k."""
+    return _compiler() is not None and not native.paths(k)[0].with_suffix(".failed").exists()
+
+
+def build(k: str | None = None) -> Path | None:
+    """Write the native library for key k (default: this process's) into esekf.native's
+    folder; its path, or None where it could not be built (no C compiler on PATH or $CC,
+    or a failure, noted in a ``.failed`` file beside it so that later runs do not retry)."""
+    k = k or native.key()
+    cc = _compiler()
+    so, manifest = native.paths(k)
+    failed = so.with_suffix(".failed")
+    if cc is None or failed.exists():
+        return None
+    try:
+        so.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=so.parent, prefix=".build-") as tmp:
+            work = Path(tmp)
+            entries, objects = {}, []
+            for name, (f, args) in sample_calls().items():
+                cf, spec, ret = _cfunc(name, f, args)
+                obj = work / f"{name}.o"
+                obj.write_bytes(_object_code(cf))
+                objects.append(str(obj))
+                entries[name] = {"symbol": cf.native_name, "args": spec, "ret": ret}
+            c = work / "runtime.c"
+            c.write_text(
+                _RUNTIME_C % {"key": k, "key_symbol": native.KEY_SYMBOL, "error_symbol": native.ERROR_SYMBOL}
+            )
+            out = work / "lib.so"
+            done = subprocess.run(
+                [cc, "-shared", "-fPIC", "-O2", "-o", str(out), str(c), *objects, "-lm"],
+                capture_output=True, timeout=300,
+            )  # fmt: skip
+            if done.returncode != 0 or not out.is_file():
+                raise RuntimeError(done.stderr.decode(errors="replace"))
+            meta = work / "lib.json"
+            meta.write_text(json.dumps({"format": native.FORMAT, "key": k, "entries": entries}))
+            # the library first: a manifest names only a library that is complete
+            os.replace(out, so)
+            os.replace(meta, manifest)
+    except Exception as e:  # any failure: numba's cache serves the runs
+        # not tried again for this key: the build would fail the same way on every run
+        with contextlib.suppress(OSError):
+            failed.write_text(f"{type(e).__name__}: {e}\n")
+        return None
+    native.forget()
+    return so

@@ -1,0 +1,212 @@
+"""The native library (esekf.native): numba's compiled entry points loaded with ctypes.
+
+One library is built here, in a folder of this module's own; the truth is numba's
+dispatcher itself: every output bit for bit, on the bundled sample and on a simulated 9D
+log with an aiding stream. Each defence (a broken file, a library built for another key,
+no C compiler) gets a library or an environment made to trigger it, and a warm replay is
+checked, in a fresh interpreter, to import no numba at all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from cli_logs import cli_env
+
+from esekf import native
+from esekf.config import FilterConfig
+from esekf.paths import sample_log
+from esekf.readers import read_log
+from esekf.run import run_filter
+from esekf.simulate import SimConfig, simulate
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler (cc) to link the library")
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """The library, built once into a folder of its own; ESEKF_NATIVE on while a test runs."""
+    from esekf import native_build
+
+    folder = tmp_path_factory.mktemp("native")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(native.ENV, "1")
+        mp.setenv(native.DIR_ENV, str(folder))
+        native.forget()
+        so = native_build.build()
+        assert so is not None and so.is_file(), list(folder.iterdir())
+    native.forget()
+    return folder
+
+
+@pytest.fixture
+def on(built, monkeypatch):
+    monkeypatch.setenv(native.ENV, "1")
+    monkeypatch.setenv(native.DIR_ENV, str(built))
+    native.forget()
+    yield built
+    native.forget()
+
+
+def _arrays(obj, prefix=""):
+    out = {}
+    for k, v in vars(obj).items():
+        if isinstance(v, np.ndarray):
+            out[prefix + k] = v
+    return out
+
+
+def _native_and_numba(monkeypatch, log, config=None):
+    assert native.library() is not None, "the library was not loaded"
+    assert isinstance(native.entry("run_log"), native.NativeEntry)
+    a = run_filter(log, config, store_cov=True)
+    monkeypatch.setenv(native.ENV, "0")
+    assert not isinstance(native.entry("run_log"), native.NativeEntry)
+    b = run_filter(log, config, store_cov=True)
+    monkeypatch.setenv(native.ENV, "1")
+    return a, b
+
+
+def _same(a, b) -> None:
+    pa = {**_arrays(a), **{f"aid{i}.{k}": v for i, s in enumerate(a.aids) for k, v in _arrays(s).items()}}
+    pb = {**_arrays(b), **{f"aid{i}.{k}": v for i, s in enumerate(b.aids) for k, v in _arrays(s).items()}}
+    assert pa.keys() == pb.keys() and len(pa) > 10
+    for k in pa:
+        assert pa[k].shape == pb[k].shape and pa[k].tobytes() == pb[k].tobytes(), k
+
+
+def test_native_gives_numbas_numbers_bit_for_bit_on_the_sample(on, monkeypatch):
+    a, b = _native_and_numba(monkeypatch, read_log(sample_log()))
+    _same(a, b)
+    assert np.isfinite(a.q_wb).all()
+
+
+def test_native_gives_numbas_numbers_bit_for_bit_on_a_simulated_9d_log_with_an_aid(on, monkeypatch):
+    sim = simulate(SimConfig(duration_s=60.0, seed=5, aid_rate_hz=20.0, aid_gaps=1, aid_gap_s=2.0,
+                             aid_yaw_offset_deg=30.0, mag_hard_iron_ut=(20.0, -10.0, 5.0)))  # fmt: skip
+    log = dataclasses.replace(sim.log, aids=(sim.aid,))
+    config = FilterConfig().with_overrides(mag_offset_sigma=5.0)  # the offset's record columns too
+    a, b = _native_and_numba(monkeypatch, log, config)
+    assert len(a.aids) == 1 and a.aids[0].used.any()
+    assert a.mag_offset is not None and np.abs(a.mag_offset).max() > 0.0
+    _same(a, b)
+
+
+def test_the_csv_cells_are_numbas_bytes(on, monkeypatch):
+    from esekf.writers.csv_text import format_rows
+
+    rng = np.random.default_rng(1)
+    rows = np.concatenate([rng.normal(size=(200, 5)) * 10.0 ** rng.integers(-20, 20, size=(200, 5)),
+                           [[np.nan, np.inf, -0.0, 1e300, 5e-324]]])  # fmt: skip
+    rows[:, 0] = np.round(rows[:, 0] * 1e6)
+    is_int = np.array([True, False, False, False, False])
+    text = bytes(format_rows(rows, is_int))
+    monkeypatch.setenv(native.ENV, "0")
+    assert bytes(format_rows(rows, is_int)) == text
+    lines = text.decode().splitlines()
+    assert lines[5].split(",")[1] == f"{rows[5, 1]:.17g}"
+
+
+def _copy_as(real: str, k: str) -> None:
+    """The library built for key real and its manifest under key k's names, the manifest
+    saying k."""
+    so, manifest = native.paths(real)
+    so_k, manifest_k = native.paths(k)
+    shutil.copyfile(so, so_k)
+    meta = json.loads(manifest.read_text())
+    meta["key"] = k
+    manifest_k.write_text(json.dumps(meta))
+
+
+def test_a_broken_library_falls_back_to_numba(on, monkeypatch, tmp_path):
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path))
+    native.forget()
+    monkeypatch.setattr(native, "key", lambda: "f" * 64)
+    # the manifest is right, the library is not an ELF file
+    so, manifest = native.paths()
+    so.write_bytes(b"\x7fELF not really")
+    manifest.write_text(json.dumps({"format": native.FORMAT, "key": "f" * 64, "entries": {}}))
+    assert native.library() is None
+    assert not isinstance(native.entry("run_log"), native.NativeEntry)
+
+
+def test_a_library_built_for_another_key_is_not_loaded(on, monkeypatch):
+    """A stale library renamed to this key's file, its manifest claiming this key: the key
+    compiled into it differs, so it is refused, and the run is numba's."""
+    real = native.key()
+    stale = "0" * 64
+    monkeypatch.setattr(native, "key", lambda: stale)
+    _copy_as(real, stale)  # the real library (key `real` inside) under the stale key's names
+    native.forget()
+    assert native.library() is None
+    log = read_log(sample_log())
+    res = run_filter(log)
+    monkeypatch.setattr(native, "key", lambda: real)
+    native.forget()
+    assert native.library() is not None
+    assert res.q_wb.tobytes() == run_filter(log).q_wb.tobytes()
+    for path in native.paths(stale):
+        path.unlink()
+
+
+def test_without_a_c_compiler_nothing_is_built(on, monkeypatch, tmp_path):
+    from esekf import compiled, native_build
+
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path / "lib"))
+    native.forget()
+    assert not native_build.possible()
+    assert native_build.build() is None
+    compiled.load(enabled=False)  # loads numba's code, tries no build
+    assert not (tmp_path / "lib").exists() or not list((tmp_path / "lib").iterdir())
+    assert native.library() is None
+
+
+def test_a_failed_build_is_not_tried_again(on, monkeypatch, tmp_path):
+    from esekf import native_build
+
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    cc = fake / "cc"
+    cc.write_text("#!/bin/sh\necho 'cc: cannot link' >&2\nexit 1\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path / "lib"))
+    native.forget()
+    assert native_build.possible()
+    assert native_build.build() is None
+    so, manifest = native.paths()
+    assert not so.exists() and not manifest.exists()
+    assert "cannot link" in so.with_suffix(".failed").read_text()
+    assert not native_build.possible()
+
+
+_REPLAY = (
+    "import sys\n"
+    "from esekf.cli import main\n"
+    "assert main(['replay', '--rerun', 'none', '--out', sys.argv[1], '-q']) == 0\n"
+    "print('numba' in sys.modules, 'esekf.kernel.jit' in sys.modules)\n"
+)
+
+
+def test_a_warm_replay_imports_no_numba_and_writes_numbas_bytes(on, tmp_path):
+    env = dict(cli_env(), ESEKF_NATIVE="1", ESEKF_NATIVE_DIR=str(on))
+    p = subprocess.run([sys.executable, "-c", _REPLAY, str(tmp_path / "n.csv")], env=env, cwd=tmp_path,
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["False", "False"]
+    env["ESEKF_NATIVE"] = "0"
+    p = subprocess.run([sys.executable, "-c", _REPLAY, str(tmp_path / "j.csv")], env=env, cwd=tmp_path,
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["True", "True"]  # ESEKF_NATIVE=0: numba's code
+    assert (tmp_path / "n.csv").read_bytes() == (tmp_path / "j.csv").read_bytes()
