@@ -6,6 +6,10 @@ the cache holds a function is read from numba's cache index (the same check numb
 before compiling: this numba version and the source file's stamp); where that cannot be
 told, the notice follows if loading takes longer than a second.
 
+Where the native library (esekf.native) is there, a run without the smoother loads it and
+nothing else: numba is not imported. Where it is not, the run that loads (or compiles) the
+filter with numba also writes it (esekf.native_build), under the same notice.
+
 Before the first compiled function is loaded, numba sets up its compiler once per process:
 it imports its implementation of every supported library call, and two of those modules
 probe for optional packages, scipy's BLAS (which imports all of ``scipy.linalg``) and cffi

@@ -10,13 +10,15 @@ cache and Python's bytecode cache are filled: what a user sees from the second r
 2. The same ``--rerun none --out x.csv`` replay split into its phases, in the order the
    command runs them: interpreter start, the package and the command line, numpy, numba,
    the kernel's declarations, numba's once-per-process set-up, loading the compiled
-   functions from numba's cache (how many, what each costs, how many cache indexes were
+   functions from numba's cache (or, where the native library is there, loading it
+   instead of those four) (how many, what each costs, how many cache indexes were
    read), reading the log, the filter, the summary, writing the CSV, and the interpreter's
    exit. The Rerun SDK's import (not part of that command) is measured on its own.
 3. ``--against TREE``: the warm replay of step 1, interleaved (A B A B ...) with the same
    command run from another checkout of the package (an earlier commit, say), and the median
    of the per-round CPU ratios.
-4. ``--cold``: the first run after an install, with an empty ``NUMBA_CACHE_DIR`` and stderr on
+4. ``--cold``: the first run after an install, with an empty ``NUMBA_CACHE_DIR`` and native
+   library folder (``ESEKF_NATIVE_DIR``) and stderr on
    a pseudo-terminal (where the notices are drawn): when the first output and the compile
    notice appear, and how long the run takes.
 
@@ -125,39 +127,16 @@ def _child_replay(log_path: str, out_dir: str) -> None:
     import numpy  # noqa: F401
 
     mark("import numpy")
-    import numba  # noqa: F401
-
-    mark("import numba")
-    import esekf.kernel.loop  # noqa: F401
-    from esekf import compiled
-
-    calls = compiled._calls(smoother=False, csv=True)
-    mark("import the kernel (declarations)")
-    compiled.prepare()
-    mark("numba's set-up (esekf.compiled.prepare)")
-
-    from numba.core import caching
-
     loads: list[tuple[str, float, bool]] = []
     indexes = [0]
-    load_overload, load_index = caching.Cache.load_overload, caching.IndexDataCacheFile._load_index
-
-    def counted_load(self, sig, target_context):
-        t = time.monotonic()
-        found = load_overload(self, sig, target_context)
-        loads.append((self._name, time.monotonic() - t, found is not None))
-        return found
-
-    def counted_index(self):
-        indexes[0] += 1
-        return load_index(self)
-
-    caching.Cache.load_overload = counted_load
-    caching.IndexDataCacheFile._load_index = counted_index
-    for f, a in calls:
-        f(*a)
-    caching.Cache.load_overload, caching.IndexDataCacheFile._load_index = load_overload, load_index
-    mark("load the compiled filter from numba's cache")
+    try:
+        from esekf import native
+    except ImportError:  # a checkout from before the native library
+        native = None
+    if native is not None and native.library() is not None:
+        mark("load the native library (esekf.native)")
+    else:
+        _numba_phases(mark, loads, indexes)
 
     from esekf.commands.common import effective_config, read_one
 
@@ -178,11 +157,46 @@ def _child_replay(log_path: str, out_dir: str) -> None:
 
     _write_estimates(out, log, results, config.to_toml(config_header(argv, [log_path])))
     mark("write the CSV")
-    n_dispatchers = len(_dispatchers())
+    n_dispatchers = len(_dispatchers()) if "numba" in sys.modules else 0
     print(json.dumps({"marks": marks, "loads": loads, "indexes": indexes[0], "declared": n_dispatchers}))
     from esekf.cli import _exit_now
 
     _exit_now(0)  # the program's own exit (esekf.cli.entry)
+
+
+def _numba_phases(mark, loads: list, indexes: list) -> None:
+    """numba's import, the kernel's declarations, numba's set-up and the cache's loads."""
+    import numba  # noqa: F401
+
+    mark("import numba")
+    import esekf.kernel.loop  # noqa: F401
+    from esekf import compiled
+
+    calls = compiled._calls(smoother=False, csv=True)
+    mark("import the kernel (declarations)")
+    compiled.prepare()
+    mark("numba's set-up (esekf.compiled.prepare)")
+
+    from numba.core import caching
+
+    load_overload, load_index = caching.Cache.load_overload, caching.IndexDataCacheFile._load_index
+
+    def counted_load(self, sig, target_context):
+        t = time.monotonic()
+        found = load_overload(self, sig, target_context)
+        loads.append((self._name, time.monotonic() - t, found is not None))
+        return found
+
+    def counted_index(self):
+        indexes[0] += 1
+        return load_index(self)
+
+    caching.Cache.load_overload = counted_load
+    caching.IndexDataCacheFile._load_index = counted_index
+    for f, a in calls:
+        f(*a)
+    caching.Cache.load_overload, caching.IndexDataCacheFile._load_index = load_overload, load_index
+    mark("load the compiled filter from numba's cache")
 
 
 def _dispatchers() -> list[object]:
@@ -244,7 +258,7 @@ def cold(log_path: Path) -> tuple[float | None, float | None, float, str]:
     from esekf.compiled import NOTICE
 
     with tempfile.TemporaryDirectory() as tmp:
-        env = _env(NUMBA_CACHE_DIR=str(Path(tmp) / "numba"))
+        env = _env(NUMBA_CACHE_DIR=str(Path(tmp) / "numba"), ESEKF_NATIVE_DIR=str(Path(tmp) / "native"))
         master, slave = pty.openpty()
         t0 = time.monotonic()
         cmd = [*CLI, "replay", str(log_path), "--rerun", "none", "--out", "x.csv"]

@@ -10,6 +10,7 @@ checked, in a fresh interpreter, to import no numba at all.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import shutil
 import subprocess
@@ -210,3 +211,25 @@ def test_a_warm_replay_imports_no_numba_and_writes_numbas_bytes(on, tmp_path):
     assert p.returncode == 0, p.stderr
     assert p.stdout.split() == ["True", "True"]  # ESEKF_NATIVE=0: numba's code
     assert (tmp_path / "n.csv").read_bytes() == (tmp_path / "j.csv").read_bytes()
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_compile_notice_covers_writing_the_library(on, monkeypatch, tmp_path):
+    """With the library there, loading says nothing; without it (numba's cache warm), the
+    run that writes it says so first, as a first run does."""
+    from esekf import compiled, native_build
+
+    term = _Terminal()
+    compiled.load(stream=term)
+    assert term.getvalue() == ""
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path))
+    native.forget()
+    asked = []
+    monkeypatch.setattr(native_build, "build", lambda k=None: asked.append(k))
+    compiled.load(stream=term)
+    assert term.getvalue() == compiled.NOTICE + "\n"
+    assert asked == [None]
