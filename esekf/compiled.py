@@ -6,6 +6,10 @@ the cache holds a function is read from numba's cache index (the same check numb
 before compiling: this numba version and the source file's stamp); where that cannot be
 told, the notice follows if loading takes longer than a second.
 
+Where the native library (esekf.native) is there, a run without the smoother loads it and
+nothing else: numba is not imported. Where it is not, the run that loads (or compiles) the
+filter with numba also writes it (esekf.native_build), under the same notice.
+
 Before the first compiled function is loaded, numba sets up its compiler once per process:
 it imports its implementation of every supported library call, and two of those modules
 probe for optional packages, scipy's BLAS (which imports all of ``scipy.linalg``) and cffi
@@ -124,7 +128,15 @@ def load(
     """Load (or compile) what a filter run needs, saying so on stream (default stderr; a
     terminal only, as the progress bars) when it compiles. smoother: also what
     esekf.smoother.smooth needs; csv: also what writing estimates to CSV needs. enabled:
-    False for --quiet."""
+    False for --quiet.
+
+    Where the native library (esekf.native) is there, a run without the smoother loads
+    nothing else; where it is not, this run writes it after numba has loaded or compiled
+    the filter (the notice then also covers that)."""
+    from esekf import native
+
+    if not smoother and native.library() is not None:
+        return  # the native library holds all such a run calls: numba is not even imported
     stream = stream if stream is not None else sys.stderr
     calls = _calls(smoother, csv=csv)
     show = enabled and is_terminal(stream)
@@ -134,8 +146,9 @@ def load(
         stream.flush()
 
     cached = [is_cached(f) for f, _ in calls]
+    build = native.enabled() and native.library() is None
     timer = None
-    if show and False in cached:
+    if show and (False in cached or (build and native_build_possible())):
         notice()
     elif show and None in cached:
         timer = threading.Timer(AFTER_S, notice)
@@ -145,6 +158,17 @@ def load(
         prepare()
         for f, args in calls:
             f(*args)  # type: ignore[operator]
+        if build:
+            from esekf.native_build import build as build_native
+
+            build_native()
     finally:
         if timer is not None:
             timer.cancel()
+
+
+def native_build_possible() -> bool:
+    """Whether this run would write the native library (a C compiler, no earlier failure)."""
+    from esekf.native_build import possible
+
+    return possible()
