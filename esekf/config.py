@@ -82,6 +82,22 @@ class FilterConfig:
     gyr_scale_sigma: float = 0.0
     # 1/sqrt(s), random walk of the scale correction (temperature drift); 0: a constant
     gyr_scale_rw: float = 0.0
+    # m/s^2: the scale learns only from accelerometer updates whose measurement (the
+    # low-passed sample) has a magnitude within this of gravity: linear acceleration, which
+    # the accelerometer's model cannot tell from tilt, then never becomes scale. Its other
+    # updates leave the scale's estimate and variance alone and keep its correlations exact
+    # (a Schmidt update): the correlation with the attitude built during a turn is cashed
+    # in when the body is calm. The magnetometer's and the aids' updates teach the scale
+    # (a magnet on the body is held only by gyr_scale_max). 0: every accelerometer update
+    # teaches the scale
+    gyr_scale_acc_dev: float = 0.2
+    # rad/s: ... and while |w_m - b| is under this: a horizontal linear acceleration barely
+    # changes the magnitude (by a^2 / 2g), so the tilt it fakes while the body moves would
+    # pass the magnitude test; near rest it is gone. 0: no rate condition
+    gyr_scale_rate: float = 0.3
+    # dimensionless: the estimate is held within +-this per axis (a MEMS gyro's scale error
+    # is a few percent at most); 0: unbounded
+    gyr_scale_max: float = 0.05
 
     # -- accelerometer ---------------------------------------------------------------------
     gravity: float = 9.81  # m/s^2, magnitude used to judge linear acceleration

@@ -54,6 +54,10 @@ class Results:
     # (mag_iron_tau > 0; zeros while it is not applied); zeros with neither
     mag_offset: np.ndarray | None = None
     mag_offset_sigma: np.ndarray | None = None
+    # the gyro scale correction s (omega = (1 + s) (w_m - b) per axis) and its sigma at the
+    # end of the run (FilterConfig.gyr_scale_sigma > 0); None without the scale's states
+    gyr_scale: np.ndarray | None = None
+    gyr_scale_sigma: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t_ns.shape[0])
@@ -141,6 +145,7 @@ def from_kernel(
     elapsed_s: float = 0.0,
     meta: dict[str, str] | None = None,
     aids: tuple[AidResults, ...] = (),
+    final_aux: np.ndarray | None = None,
 ) -> Results:
     """Results from the kernel's per-sample arrays: q in the configured convention (made
     Hamilton q_wb here), the variances (made sigmas) and the records (see :class:`Records`).
@@ -173,4 +178,13 @@ def from_kernel(
         aids=aids,
         mag_offset=r.mag_offset,
         mag_offset_sigma=r.mag_offset_sigma,
+        **_scale_of(final_aux),
     )
+
+
+def _scale_of(aux: np.ndarray | None) -> dict[str, np.ndarray]:
+    """The gyro scale's estimate and sigma from the final auxiliary state, where it has them."""
+    if aux is None or aux[layout.A_GS_INIT] < 0.5:
+        return {}
+    pkk = aux[layout.A_P_KK : layout.A_P_KK + 9].reshape(3, 3)
+    return {"gyr_scale": aux[layout.A_GS : layout.A_GS + 3].copy(), "gyr_scale_sigma": np.sqrt(np.diag(pkk))}

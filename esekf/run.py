@@ -190,6 +190,7 @@ def run_arrays(
         cov=cov if store_cov else None,
         elapsed_s=time.perf_counter() - start,
         aids=ad.results(aid_st, ad.out),
+        final_aux=aux,
     )
 
 

@@ -26,7 +26,9 @@ from esekf.simulate import SimConfig, simulate
 
 K_TRUE = (0.02, -0.015, 0.025)  # the simulated gyro's scale errors: a consumer MEMS gyro's
 S_TRUE = 1.0 / (1.0 + np.array(K_TRUE)) - 1.0  # the correction that undoes them
-ON = {"gyr_scale_sigma": 0.02}
+# the estimator itself: its defences against what is not the gyro (gyr_scale_acc_dev,
+# gyr_scale_rate; tests/test_gyr_scale_guard.py) off, so that it learns from every update
+ON = {"gyr_scale_sigma": 0.02, "gyr_scale_acc_dev": 0.0, "gyr_scale_rate": 0.0}
 RNG = np.random.default_rng(7)
 
 
@@ -202,6 +204,30 @@ def test_update_with_scale_states_is_filterpy():
         assert nis == pytest.approx(np.array(y[:m]) @ np.linalg.solve(H @ P @ H.T + r * np.eye(m), y[:m]))
 
 
+def test_schmidt_update_of_the_scale_is_the_dense_joseph_form():
+    """ck = 0 (a measurement that may not teach the scale): the gain's scale rows zeroed,
+    P by the dense Joseph form (I - K H) P (I - K H)^T + K R K^T for that gain; the scale's
+    estimate and its own covariance untouched, its correlations moved."""
+    P = _spd(12) * 1e-3
+    h1, h2 = _t(RNG.standard_normal(3)), _t(RNG.standard_normal(3))
+    o1, o2 = _t(RNG.standard_normal(3) * 0.02), _t(RNG.standard_normal(3) * 0.02)
+    y, r = (0.01, -0.004, 0.0), 2e-4
+    rows = update._rows(update.ROWS2, h1, h2, o1, o2)
+    H = np.zeros((2, 12))
+    for i in range(2):
+        H[i, :3], H[i, 3:6], H[i, 6:9] = rows[i]
+    _, S, Si, M = update._stats_full(_blocks(P), rows, y, r)
+    Pb, dx = cov.full_update(_blocks(P), M, y, S, Si, update.NO_GAIN, 0.0)
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + r * np.eye(2))
+    K[9:] = 0.0
+    IKH = np.eye(12) - K @ H
+    np.testing.assert_allclose(_dense(Pb), IKH @ P @ IKH.T + r * K @ K.T, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(dx, K @ np.array(y[:2]), rtol=1e-9, atol=1e-15)
+    assert np.all(np.array(dx[9:]) == 0.0)
+    np.testing.assert_array_equal(_dense(Pb)[9:, 9:], P[9:, 9:])
+    assert not np.allclose(_dense(Pb)[:3, 9:], P[:3, 9:])
+
+
 def test_reset_turns_the_scale_cross_block():
     """G P G^T: the reset turns the attitude rows of the scale's cross block too."""
     P = _spd(12)
@@ -255,7 +281,9 @@ def test_nees_consistent_with_scale_states():
         k = tuple(np.random.default_rng(100 + seed).normal(0.0, sigma, 3))
         sc = SimConfig(duration_s=60.0, rate_hz=100.0, seed=seed, gyr_scale_error=k, max_rate=3.0)
         sim = simulate(sc)
-        cfg = matched(sc, mag_mode="vector", decouple=False, gyr_scale_sigma=sigma)
+        # the truths are drawn from the Gaussian prior: no physical bound on the estimate
+        cfg = matched(sc, mag_mode="vector", decouple=False, gyr_scale_sigma=sigma, gyr_scale_acc_dev=0.0,
+                      gyr_scale_rate=0.0, gyr_scale_max=0.0)  # fmt: skip
         r = run_filter(sim.log, cfg, store_cov=True)
         sel = sim.log.t_s > 10.0
         e = error_state(sim, cfg, r)[sel]

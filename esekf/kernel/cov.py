@@ -506,13 +506,15 @@ def full_stats(Pb, H, r):
 
 
 @kernel
-def full_update(Pb, M, y, S, Si, gain):
+def full_update(Pb, M, y, S, Si, gain, ck=1.0):
     """Joseph-form update of all blocks (with offset or scale states) for the S and M = P H^T
     of :func:`full_stats`; returns (P, dx), dx = [dtheta, db, do, ds] = K y.
 
     gain = (u, mode, ub, mode_b, cb) as for :func:`theta_update2`: the attitude and bias rows
-    of K projected (and the bias rows scaled); the offset's and the scale's rows are the
-    optimal ones.
+    of K projected (and the bias rows scaled); the offset's rows are the optimal ones, the
+    scale's the optimal ones times ck. ck = 0 is the Schmidt (consider) update of the scale:
+    its estimate and covariance stay, its correlations with the corrected blocks follow the
+    Joseph form, which is exact for that gain (Sola 2017 eq. (276)).
     """
     Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
     u, mode, ub, mode_b, cb = gain
@@ -523,7 +525,7 @@ def full_update(Pb, M, y, S, Si, gain):
     Kt = _project_cols(m3.mul(Mt, Si), u, mode, 1.0)
     Kb = _project_cols(m3.mul(Mb, Si), ub, mode_b, cb)
     Ko = m3.mul(Mo, Si)
-    Kk = m3.mul(Mk, Si)
+    Kk = m3.scale(ck, m3.mul(Mk, Si))
     KSt = m3.mul(Kt, S)
     KSb = m3.mul(Kb, S)
     KSo = m3.mul(Ko, S)

@@ -103,6 +103,9 @@ AUX: tuple[tuple[str, int], ...] = (
     ("p_bk", 9),  # cov(db, ds)
     ("p_kk", 9),  # cov(ds, ds)
     ("p_ok", 9),  # cov(do, ds)
+    # 1 during an accelerometer update the scale must not learn from (esekf.kernel.models_acc):
+    # a Schmidt update of the scale (esekf.kernel.update); 0 for every other measurement
+    ("gs_hold", 1),
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from esekf.kernel import cov
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
 from esekf.kernel import update as U
@@ -81,6 +82,24 @@ def gravity_model(R, p, z):
 
 
 @kernel
+def scale_learns(x, aux, p, na):
+    """Whether this accelerometer update may teach the gyro scale: the magnitude na of the
+    measurement (the low-passed sample) within gyr_scale_acc_dev of gravity, and the last
+    rate less the bias under gyr_scale_rate (a bound <= 0: no condition)."""
+    dev = p[L.P_GYR_SCALE_ACC_DEV]
+    if dev > 0.0 and abs(na - p[L.P_GRAVITY]) > dev:
+        return False
+    wmax = p[L.P_GYR_SCALE_RATE]
+    if wmax > 0.0:
+        w0 = aux[L.A_GYR_LAST] - x[L.X_B]
+        w1 = aux[L.A_GYR_LAST + 1] - x[L.X_B + 1]
+        w2 = aux[L.A_GYR_LAST + 2] - x[L.X_B + 2]
+        if w0 * w0 + w1 * w1 + w2 * w2 > wmax * wmax:
+            return False
+    return True
+
+
+@kernel
 def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     """Gravity-direction update from the accelerometer (specific force, +g up at rest).
 
@@ -143,12 +162,15 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     # decoupled: no heading from gravity; the bias rows stay whole (tilt observes the
     # horizontal bias, and through the correlations what it can of the rest)
     mode = 1 if p[L.P_DECOUPLE] > 0.5 else 0
+    if cov.scale_on(aux):
+        aux[L.A_GS_HOLD] = 0.0 if scale_learns(x, aux, p, na) else 1.0
     outcome, Pb = U.measure(
         x, Pb, p, U.ROWS2, (y1, y2, 0.0), h1, h2, var, rec, L.R_ACC_INNOV, L.R_ACC_NIS,
         aux, L.A_ACC_REJ_T, p[L.P_ACC_GATE], p[L.P_ACC_GATE_TIMEOUT], dt_acc,
         (up, p[L.P_INIT_TILT] ** 2, 0.0),  # forced: reopen the tilt
         (up, mode, up, 0, p[L.P_ACC_BIAS_GAIN]), aux, U.Z3, U.Z3,
     )  # fmt: skip
+    aux[L.A_GS_HOLD] = 0.0
     if outcome == U.BAD:
         return flags | L.F_ACC_BAD, Pb
     if outcome == U.GATED:

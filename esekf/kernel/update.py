@@ -20,7 +20,8 @@ With the magnetometer offset's or the gyro scale's states (:func:`esekf.kernel.c
 every kind goes through one generic update of all blocks instead (cov.full_stats /
 full_update), its rows padded to three, with the rows' offset parts ho1, ho2 (zero but for
 the magnetometer; no measurement sees the scale directly): every measurement then corrects
-those states through their correlations.
+those states through their correlations, but for an accelerometer update outside
+quasi-static motion: a Schmidt (consider) update of the scale.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from __future__ import annotations
 from esekf.kernel import cov
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
-from esekf.kernel.layout import A_GS, A_MO, P_GLOBAL, P_JPL, X_B, X_Q
+from esekf.kernel.layout import A_GS, A_GS_HOLD, A_MO, P_GLOBAL, P_GYR_SCALE_MAX, P_JPL, X_B, X_Q
 from esekf.kernel.rot import boxplus
 from esekf.kernel.state import state_q
 
@@ -167,10 +168,15 @@ def _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_sl
         v, S, Si, M = _stats_full(Pb, H, y, r)
         if v < 0.0:
             return BAD, Pb
-    Pb, dx = cov.full_update(Pb, M, y, S, Si, gain)
+    # an accelerometer update that cannot vouch for the scale (A_GS_HOLD, set by its model
+    # outside quasi-static motion) is a Schmidt update of it
+    Pb, dx = cov.full_update(Pb, M, y, S, Si, gain, 1.0 - aux[A_GS_HOLD])
+    cap = p[P_GYR_SCALE_MAX]
     for i in range(3):
         aux[A_MO + i] += dx[6 + i]  # zero without the offset's states (their blocks are)
         aux[A_GS + i] += dx[9 + i]  # likewise the scale's
+        if cap > 0.0:
+            aux[A_GS + i] = min(max(aux[A_GS + i], -cap), cap)
     return outcome, inject(x, Pb, dx, p)
 
 
