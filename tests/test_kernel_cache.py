@@ -96,11 +96,11 @@ def test_every_compiled_function_of_the_package_carries_the_whole_source_stamp()
 def test_no_module_of_the_package_compiles_around_the_stamped_decorators():
     """numba's njit used directly would cache with numba's per-file stamp (when imported
     before esekf.kernel.jit) or bypass the refusal below: only jit.py may use it (and
-    cache.py speak of it)."""
+    cache.py and sources.py speak of it)."""
     offenders = [
         p.relative_to(ROOT).as_posix()
         for p in (ROOT / "esekf").rglob("*.py")
-        if p.name not in ("jit.py", "cache.py") and DIRECT.search(p.read_text())
+        if p.name not in ("jit.py", "cache.py", "sources.py") and DIRECT.search(p.read_text())
     ]
     assert offenders == []
 
