@@ -26,6 +26,10 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   magnet near the sensor, a disturbance that changes the field's norm) is left out of the
   fit whole, and the trust is kept as it was while it lasts (the field itself then meets the
   filter's norm and dip detector).
+- Rate: the moments move over mag_iron_tau, so the fit is solved again only every
+  SOLVE_TIME of field (iron_refresh, after the sample is fed); the robust weights and the
+  trust test read the stored solution. Its state lives in aux, so the step API and the
+  whole-log run still agree bit for bit.
 """
 
 from __future__ import annotations
@@ -51,6 +55,10 @@ EPISODE_TIME = 1.0  # s, the residuals' average that tells an episode of disturb
 MIN_SAMPLES = 50.0  # samples before the robust weights and the trust test start
 # the smallest residual std assumed (relative to |u|^2 ~ 1): a noiseless sphere is not exact
 NOISE_FLOOR = 1e-3
+# s of field between solutions of the fit (iron_refresh); early on, while the moments still
+# change fast, at most SOLVE_FRACTION of the data's duration (but never less than each sample)
+SOLVE_TIME = 0.1
+SOLVE_FRACTION = 0.02
 # squared Mahalanobis distance of the offset from zero (3 dof) beyond which it is certainly
 # there (about 4 sigma)
 SIGNIFICANT = 25.0
@@ -87,10 +95,46 @@ def iron_solve(aux, tau):
 
 
 @kernel
+def iron_refresh(aux, tau, dt):
+    """Solve the fit again (into the hi_sol_* slots) once SOLVE_TIME of field, or
+    SOLVE_FRACTION of the data's duration, has passed since the last solution: the moments
+    move over mag_iron_tau, so solving at every sample only repeats the same answer."""
+    if aux[L.A_HI_N] < MIN_SAMPLES:
+        return
+    aux[L.A_HI_SOL_AGE] += dt
+    if aux[L.A_HI_SOL_OK] > 0.5 and aux[L.A_HI_SOL_AGE] < min(SOLVE_TIME, SOLVE_FRACTION * aux[L.A_HI_T]):
+        return
+    aux[L.A_HI_SOL_AGE] = 0.0
+    ok, b, c, Sb, s2, d2 = iron_solve(aux, tau)
+    aux[L.A_HI_SOL_OK] = 1.0 if ok else 0.0
+    for i in range(3):
+        aux[L.A_HI_SOL_B + i] = b[i]
+    for i in range(9):
+        aux[L.A_HI_SOL_COV + i] = Sb[i]
+    aux[L.A_HI_SOL_C] = c
+    aux[L.A_HI_SOL_S2] = s2
+    aux[L.A_HI_SOL_D2] = d2
+
+
+@kernel
+def iron_solution(aux):
+    """The last solution iron_refresh stored: (ok, b, c, cov_b, s2, d2)."""
+    b = (aux[L.A_HI_SOL_B], aux[L.A_HI_SOL_B + 1], aux[L.A_HI_SOL_B + 2])
+    k = L.A_HI_SOL_COV
+    Sb = (
+        aux[k], aux[k + 1], aux[k + 2],
+        aux[k + 3], aux[k + 4], aux[k + 5],
+        aux[k + 6], aux[k + 7], aux[k + 8],
+    )  # fmt: skip
+    return aux[L.A_HI_SOL_OK] > 0.5, b, aux[L.A_HI_SOL_C], Sb, aux[L.A_HI_SOL_S2], aux[L.A_HI_SOL_D2]
+
+
+@kernel
 def iron_feed(aux, p, mag, dt):
     """Add one raw field sample (field units) to the fit's moments, robustly weighted: a
     residual beyond ROBUST_K times its predicted std (the fit's scatter plus the parameters'
-    uncertainty at this direction) enters with weight (that / |residual|)^2."""
+    uncertainty at this direction) enters with weight (that / |residual|)^2, both from the
+    fit's last stored solution; the solution is then refreshed (iron_refresh)."""
     if aux[L.A_HI_SCALE] <= 0.0:
         aux[L.A_HI_SCALE] = math.sqrt(m3.dot(mag, mag))
     tau = p[L.P_MAG_IRON_TAU]
@@ -102,7 +146,7 @@ def iron_feed(aux, p, mag, dt):
     du = (u[0] - aux[L.A_HI_MU], u[1] - aux[L.A_HI_MU + 1], u[2] - aux[L.A_HI_MU + 2])
     dy = y - aux[L.A_HI_MY]
     if n >= MIN_SAMPLES:
-        ok, b, c, Sb, s2, _ = iron_solve(aux, tau)
+        ok, b, c, Sb, s2, _ = iron_solution(aux)
         if ok:
             e = y - 2.0 * m3.dot(u, b) - c
             pv = s2 * (1.0 + CORR_TIME / max(aux[L.A_HI_T], CORR_TIME)) + 4.0 * m3.dot(du, m3.mv(Sb, du))
@@ -119,7 +163,7 @@ def iron_feed(aux, p, mag, dt):
             if aux[L.A_HI_OK] > 0.5 and aux[L.A_HI_Z] > k2:
                 aux[L.A_HI_REJ_T] += dt
                 if aux[L.A_HI_REJ_T] < p[L.P_MAG_NEWREF_TIME]:
-                    return
+                    return  # the moments stay as they are, and so does their solution
             else:
                 aux[L.A_HI_REJ_T] = 0.0
     # exponentially weighted means and centred (co)variances, in their recursive centred form
@@ -137,6 +181,7 @@ def iron_feed(aux, p, mag, dt):
     aux[L.A_HI_NM] += a0 * (math.sqrt(y) - aux[L.A_HI_NM])
     aux[L.A_HI_N] = n + 1.0
     aux[L.A_HI_T] += dt
+    iron_refresh(aux, tau, dt)
 
 
 @kernel
@@ -146,7 +191,7 @@ def iron_correct(aux, p, mag, up):
     (rad^2 of heading). up: the body's up axis (unit, body frame)."""
     if aux[L.A_HI_N] < MIN_SAMPLES:
         return 1, mag, 0.0
-    ok, b, c, Sb, _, d2 = iron_solve(aux, p[L.P_MAG_IRON_TAU])
+    ok, b, c, Sb, _, d2 = iron_solution(aux)
     r2 = c + m3.dot(b, b)
     trusted = False
     v = 0.0

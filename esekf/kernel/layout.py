@@ -103,6 +103,15 @@ AUX: tuple[tuple[str, int], ...] = (
     ("p_bk", 9),  # cov(db, ds)
     ("p_kk", 9),  # cov(ds, ds)
     ("p_ok", 9),  # cov(do, ds)
+    # the hard-iron fit's last solution (esekf.kernel.hardiron.iron_refresh): the moments
+    # change over mag_iron_tau, so it is solved at a lower rate than the field is sampled
+    ("hi_sol_ok", 1),  # 1: the solution below is valid; 0: the fit could not be solved
+    ("hi_sol_b", 3),  # offset b (units of hi_scale)
+    ("hi_sol_c", 1),  # c = r^2 - |b|^2
+    ("hi_sol_cov", 9),  # the offset's covariance, row-major
+    ("hi_sol_s2", 1),  # the fit's residual variance
+    ("hi_sol_d2", 1),  # the offset's squared Mahalanobis distance from zero
+    ("hi_sol_age", 1),  # seconds of field since it was solved; negative: never solved
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------
