@@ -19,7 +19,6 @@ from esekf.kernel import layout as L
 from esekf.kernel.hardiron import iron_correct, iron_feed, iron_solve
 from esekf.metrics import error_angles_deg
 from esekf.run import run_filter
-from esekf.sim_sensors import simulate_sensor
 from esekf.simulate import MAG_UNITS, SimConfig, simulate
 
 NORM = 45.0  # uT, the simulator's default Earth field
@@ -172,55 +171,3 @@ def test_step_api_gives_the_whole_log_run_with_the_fit(sim_iron):
 
 def test_the_fit_ships_on():
     assert FilterConfig().mag_iron_tau > 0.0
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_a_large_offset_is_applied_soon_after_the_motion_starts(seed):
-    """The phone of esekf.sim_sensors: an offset 1.6 times the (weak) field, with soft iron.
-    Left uncorrected it turns the heading by tens of degrees; the fit has it to a few
-    percent of the field within seconds of turning, well before its uncertainty meets the
-    strict tolerance, so it is applied then, its uncertainty fed to the heading as noise."""
-    sim = simulate_sensor("phone-50hz-mG", 30.0, seed)
-    true = np.asarray(sim.config.mag_hard_iron_ut) * MAG_UNITS["mG"]  # the log's unit
-    states, b, _, _ = _fit(sim)
-    t = sim.log.t_s
-    first = np.flatnonzero(states == 2)[0]
-    assert sim.config.rest_start_s < t[first] < sim.config.rest_start_s + 5.0, t[first]
-    # kept from then on (at most a moment's drop, where the attitude puts the offset's
-    # uncertain direction across up)
-    assert np.mean(states[first:] == 2) > 0.95
-    # in the end the offset is known to the field's norm times the soft iron's size (up to
-    # 8 %, which a sphere does not model)
-    norm = sim.config.mag_norm * MAG_UNITS["mG"]
-    assert np.linalg.norm(b - true) < 0.1 * norm, (b, true)
-
-
-def test_a_magnet_on_a_calibrated_field_is_not_kept_once_it_is_gone():
-    """A magnet of the field's size carried along early (6-10 s), on a calibrated field: the
-    fit then sees a large offset and may follow it, but never holds it (the trust by the
-    large-offset tolerance does not leave out the true field as an episode): within a few
-    seconds of the magnet's removal the raw field is used again."""
-    sim = simulate(SimConfig(duration_s=60.0, seed=3))
-    states = _fit(sim, mag=_with_magnet(sim, 6.0, 10.0, (40.0, 0.0, 20.0)))[0]
-    t = sim.log.t_s
-    assert np.all(states[t > 14.0] == 1)
-
-
-def test_a_small_sphere_through_a_patch_of_directions_is_not_a_large_offset(broad_dir):
-    """BROAD's trial 10 (calibrated magnetometer, slow translation): the body hardly turns, so
-    the fit's sphere through the few directions seen is small, with its centre over ten radii
-    away. That is no hard iron: nothing is applied (the large-offset tolerance is not used)."""
-    from esekf.readers.broad import read_broad
-
-    log = read_broad(next(broad_dir.glob("10_*.mat")))
-    p = IRON.to_params()
-    aux = np.zeros(L.N_AUX)
-    t = log.t_s
-    # the body's up axis from the accelerometer (the translation is slow)
-    up = log.acc_b / np.linalg.norm(log.acc_b, axis=1, keepdims=True)
-    applied = 0
-    for i in range(len(log)):
-        m = tuple(log.mag_b[i])
-        iron_feed(aux, p, m, t[i] - t[i - 1] if i else 0.0)
-        applied += iron_correct(aux, p, m, tuple(up[i]))[0] == 2
-    assert applied == 0

@@ -13,7 +13,6 @@ import pytest
 from cli_logs import read_rrd, rrd_scalars, rrd_times, run_cli, write_log_csv
 
 from esekf.config import FilterConfig, load_config
-from esekf.kernel.hardiron import LARGE_TOL
 from esekf.readers import read_log
 from esekf.run import run_filter
 from esekf.simulate import SimConfig, simulate
@@ -47,9 +46,7 @@ def test_results_hold_the_applied_offset_and_its_sigma(replayed):
     # zero until the fit is trusted; from then on the true offset within its own sigma
     assert np.all(r.mag_offset[:first] == 0.0) and np.all(r.mag_offset_sigma[:first] == 0.0)
     o, s = r.mag_offset[applied], r.mag_offset_sigma[applied]
-    # applied once the uncertainty across up is below mag_iron_tol of the horizontal field, or
-    # LARGE_TOL times that for a large offset (as this one is)
-    assert np.all(s > 0.0) and np.all(s < LARGE_TOL * FilterConfig().mag_iron_tol * NORM)
+    assert np.all(s > 0.0) and np.all(s < 0.1 * NORM)
     assert np.all(np.abs(o - HARD_IRON) < 3.0 * s + 0.01 * NORM)
     # the sigma shrinks as the motion covers more directions
     assert np.all(s[-1] < s[0])

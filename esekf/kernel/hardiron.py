@@ -55,15 +55,6 @@ EPISODE_TIME = 1.0  # s, the residuals' average that tells an episode of disturb
 MIN_SAMPLES = 50.0  # samples before the robust weights and the trust test start
 # the smallest residual std assumed (relative to |u|^2 ~ 1): a noiseless sphere is not exact
 NOISE_FLOOR = 1e-3
-# a large offset: its norm beyond this share of the field's (the fit's radius). Left
-# uncorrected it turns the heading by tens of degrees, more than a disturbance moves the fit's
-# centre; it is applied once its uncertainty across up is below LARGE_TOL times mag_iron_tol
-# (the filter takes that uncertainty as extra noise)
-LARGE = 0.5
-LARGE_TOL = 3.0
-# beyond this many radii the "offset" is a small sphere fitted through a patch of directions
-# (a body that hardly turns), not a hard iron (real ones reach about twice the field)
-LARGE_MAX = 3.0
 # s of field between solutions of the fit (iron_refresh); early on, while the moments still
 # change fast, at most SOLVE_FRACTION of the data's duration (but never less than each sample)
 SOLVE_TIME = 0.1
@@ -169,7 +160,7 @@ def iron_feed(aux, p, mag, dt):
             # whole episode is left out (for at most mag_newref_time: a field that stays
             # different that long is the new one).
             aux[L.A_HI_Z] += min(1.0, dt / EPISODE_TIME) * (min(z, 10.0 * k2) - aux[L.A_HI_Z])
-            if aux[L.A_HI_OK] > 0.8 and aux[L.A_HI_Z] > k2:
+            if aux[L.A_HI_OK] > 0.5 and aux[L.A_HI_Z] > k2:
                 aux[L.A_HI_REJ_T] += dt
                 if aux[L.A_HI_REJ_T] < p[L.P_MAG_NEWREF_TIME]:
                     return  # the moments stay as they are, and so does their solution
@@ -203,7 +194,6 @@ def iron_correct(aux, p, mag, up):
     ok, b, c, Sb, _, d2 = iron_solution(aux)
     r2 = c + m3.dot(b, b)
     trusted = False
-    strict = False
     v = 0.0
     sc = aux[L.A_HI_SCALE]
     if ok and r2 > 0.0:
@@ -216,9 +206,6 @@ def iron_correct(aux, p, mag, up):
         Su = m3.mv(Sb, up)
         v = max(0.0, (Sb[0] + Sb[4] + Sb[8]) - m3.dot(up, Su)) / max(h2, 1e-300)
         tol = p[L.P_MAG_IRON_TOL]
-        strict = v < tol * tol
-        if LARGE * LARGE * r2 < m3.dot(b, b) < LARGE_MAX * LARGE_MAX * r2:
-            tol *= LARGE_TOL
         if aux[L.A_HI_REJ_T] > 0.0:
             # an episode left out of the fit: this sample's field is not the one the fit
             # describes, so its horizontal part says nothing about the offset's trust
@@ -229,8 +216,7 @@ def iron_correct(aux, p, mag, up):
             # applied only where the fit shows an offset for sure: correcting a calibrated
             # field by a noisy estimate of zero (or by a disturbance's) only adds error
             trusted = v < tol * tol and d2 > SIGNIFICANT
-    # 1: trusted by the strict tolerance (episodes are then left out); 0.6: by the large-offset one
-    aux[L.A_HI_OK] = (1.0 if strict or aux[L.A_HI_OK] > 0.8 else 0.6) if trusted else 0.0
+    aux[L.A_HI_OK] = 1.0 if trusted else 0.0
     for i in range(3):
         aux[L.A_HI_B + i] = b[i] * sc if trusted else 0.0
         aux[L.A_HI_B_VAR + i] = Sb[4 * i] * sc * sc if trusted else 0.0
