@@ -8,7 +8,8 @@ told, the notice follows if loading takes longer than a second.
 
 Where the native library (esekf.native) is there, a run without the smoother loads it and
 nothing else: numba is not imported. Where it is not, the run that loads (or compiles) the
-filter with numba also writes it (esekf.native_build), under the same notice.
+filter with numba also starts writing it, in a process of its own (esekf.native_build.start),
+and goes on without waiting for it.
 
 Before the first compiled function is loaded, numba sets up its compiler once per process:
 it imports its implementation of every supported library call, and two of those modules
@@ -131,8 +132,8 @@ def load(
     False for --quiet.
 
     Where the native library (esekf.native) is there, a run without the smoother loads
-    nothing else; where it is not, this run writes it after numba has loaded or compiled
-    the filter (the notice then also covers that)."""
+    nothing else; where it is not, this run starts writing it in a process of its own once
+    numba has loaded or compiled the filter."""
     from esekf import native
 
     if not smoother and native.library() is not None:
@@ -148,7 +149,7 @@ def load(
     cached = [is_cached(f) for f, _ in calls]
     build = native.enabled() and native.library() is None
     timer = None
-    if show and (False in cached or (build and native_build_possible())):
+    if show and False in cached:
         notice()
     elif show and None in cached:
         timer = threading.Timer(AFTER_S, notice)
@@ -159,16 +160,9 @@ def load(
         for f, args in calls:
             f(*args)  # type: ignore[operator]
         if build:
-            from esekf.native_build import build as build_native
+            from esekf.native_build import start
 
-            build_native()
+            start()  # in a process of its own: this run goes on with numba's code
     finally:
         if timer is not None:
             timer.cancel()
-
-
-def native_build_possible() -> bool:
-    """Whether this run would write the native library (a C compiler, no earlier failure)."""
-    from esekf.native_build import possible
-
-    return possible()

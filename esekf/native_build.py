@@ -13,6 +13,12 @@ flag the error for esekf.native, which raises it).
 
 Any failure (no C compiler, a compile or link error) leaves no library behind: runs then
 use numba's cache, as before.
+
+The run that finds no library starts the build in a process of its own (:func:`start`,
+``python -m esekf.native_build``) and goes on with numba: the build compiles every entry
+point once more, which would otherwise keep that run's output waiting. A lock file beside
+the library keeps a second run from starting another build while one is under way; the
+builder's output goes to a log file there.
 """
 
 from __future__ import annotations
@@ -22,14 +28,19 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
 from esekf import native
 
-__all__ = ["build", "possible", "sample_calls"]
+__all__ = ["build", "possible", "sample_calls", "start"]
+
+# s: a lock file older than this is a builder that died (a build takes minutes at most)
+LOCK_STALE_S = 3600.0
 
 # The C part: the key, and the numba runtime functions the compiled code references but
 # never reaches (numba's helper library is not loaded in a process without numba): the
@@ -181,3 +192,54 @@ def build(k: str | None = None) -> Path | None:
         return None
     native.forget()
     return so
+
+
+def _lock(k: str) -> Path:
+    return native.paths(k)[0].with_suffix(".building")
+
+
+def start(k: str | None = None) -> bool:
+    """Start :func:`build` for key k (default: this process's) in a detached process and
+    return at once: True where one was started, False where a build is not possible or one
+    is already under way (its lock file is younger than LOCK_STALE_S)."""
+    k = k or native.key()
+    if not possible(k):
+        return False
+    lock = _lock(k)
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(FileNotFoundError):
+            if time.time() - lock.stat().st_mtime >= LOCK_STALE_S:
+                lock.unlink()
+        fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except OSError:  # held by a running build, or the folder cannot be written
+        return False
+    os.close(fd)
+    try:
+        with open(lock.with_suffix(".log"), "wb") as log:
+            subprocess.Popen(
+                [sys.executable, "-m", "esekf.native_build", k], stdin=subprocess.DEVNULL, stdout=log,
+                stderr=subprocess.STDOUT, start_new_session=True, close_fds=True,
+            )  # fmt: skip
+    except OSError:
+        lock.unlink(missing_ok=True)
+        return False
+    return True
+
+
+def main(argv: list[str]) -> int:
+    """``python -m esekf.native_build [KEY]``: build the library, then release the lock
+    :func:`start` took for KEY. Exit status 0 where the library was written."""
+    k = argv[0] if argv else native.key()
+    try:
+        if k != native.key():
+            # the sources or the settings changed since the run that started this build
+            print(f"esekf.native_build: key {k} is not this process's ({native.key()}): not built")
+            return 1
+        return 0 if build(k) is not None else 1
+    finally:
+        _lock(k).unlink(missing_ok=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

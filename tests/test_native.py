@@ -218,18 +218,64 @@ class _Terminal(io.StringIO):
         return True
 
 
-def test_the_compile_notice_covers_writing_the_library(on, monkeypatch, tmp_path):
-    """With the library there, loading says nothing; without it (numba's cache warm), the
-    run that writes it says so first, as a first run does."""
+def test_a_run_without_the_library_starts_its_build_and_says_nothing(on, monkeypatch, tmp_path):
+    """With the library there, loading says nothing and starts nothing; without it (numba's
+    cache warm), the run starts one build in a process of its own and says nothing either
+    (its output is not kept waiting: the compile notice is for numba's compile alone)."""
     from esekf import compiled, native_build
 
     term = _Terminal()
+    started = []
+    monkeypatch.setattr(native_build, "start", lambda k=None: started.append(k) or True)
     compiled.load(stream=term)
-    assert term.getvalue() == ""
+    assert term.getvalue() == "" and started == []
     monkeypatch.setenv(native.DIR_ENV, str(tmp_path))
     native.forget()
-    asked = []
-    monkeypatch.setattr(native_build, "build", lambda k=None: asked.append(k))
     compiled.load(stream=term)
-    assert term.getvalue() == compiled.NOTICE + "\n"
-    assert asked == [None]
+    assert term.getvalue() == ""
+    assert started == [None]
+
+
+def test_a_build_under_way_is_not_started_twice(monkeypatch, tmp_path):
+    """A fresh lock file beside the library: no second builder. A stale one (a builder that
+    died): a builder is started, and it takes the lock."""
+    import os
+    import time
+
+    from esekf import native_build
+
+    monkeypatch.setenv(native.ENV, "1")
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path))
+    native.forget()
+    spawned = []
+    monkeypatch.setattr(native_build.subprocess, "Popen", lambda args, **kw: spawned.append(args))
+    lock = native_build._lock(native.key())
+    lock.write_text("1")
+    assert native_build.start() is False and spawned == []
+    old = time.time() - native_build.LOCK_STALE_S - 1.0
+    os.utime(lock, (old, old))
+    assert native_build.start() is True
+    assert spawned == [[sys.executable, "-m", "esekf.native_build", native.key()]]
+    assert time.time() - lock.stat().st_mtime < 60.0
+    native.forget()
+
+
+def test_the_background_build_writes_a_library_that_loads(monkeypatch, tmp_path):
+    """The real detached builder (python -m esekf.native_build KEY), as a run starts it:
+    it writes the library, releases its lock, and the library loads."""
+    import time
+
+    from esekf import native_build
+
+    monkeypatch.setenv(native.ENV, "1")
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path))
+    native.forget()
+    assert native_build.start() is True
+    lock = native_build._lock(native.key())
+    deadline = time.time() + 900.0
+    while lock.exists() and time.time() < deadline:
+        time.sleep(1.0)
+    assert not lock.exists(), "the builder did not finish"
+    native.forget()
+    assert native.library() is not None, lock.with_suffix(".log").read_text()
+    native.forget()
