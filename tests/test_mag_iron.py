@@ -171,3 +171,24 @@ def test_step_api_gives_the_whole_log_run_with_the_fit(sim_iron):
 
 def test_the_fit_ships_on():
     assert FilterConfig().mag_iron_tau > 0.0
+
+
+def test_the_heading_comes_from_the_corrected_field_once_the_offset_is_applied():
+    """The simulated consumer IMU's offset is larger than the Earth's field: the heading the
+    filter took from the raw field is off by up to 180 degrees when the fit first applies the
+    offset. From then on it must come from the corrected field (within a second), not wait
+    for the gate's timeout while the biased heading is gated against the corrected field."""
+    from esekf.metrics import heading_difference
+    from esekf.sim_sensors import simulate_sensor
+
+    sim = simulate_sensor("consumer-200hz", 60.0, 1)
+    r = run_filter(sim.log, FilterConfig())
+    applied = np.flatnonzero(np.any(r.mag_offset != 0.0, axis=1))
+    assert applied.size > 0
+    t = (sim.log.t_ns - sim.log.t_ns[0]) * 1e-9
+    t0 = t[applied[0]]
+    before = (t > t0 - 3.0) & (t < t0)
+    after = (t > t0 + 1.0) & (t < t0 + 6.0)
+    e = np.degrees(np.abs(heading_difference(r.q_wb, sim.q_wb)))
+    assert np.median(e[before]) > 30.0  # the case this is about: a heading far off before
+    assert np.sqrt(np.mean(e[after] ** 2)) < 10.0, (t0, np.sqrt(np.mean(e[after] ** 2)))

@@ -31,7 +31,7 @@ from esekf.kernel import update as U
 from esekf.kernel.hardiron import iron_correct, iron_feed
 from esekf.kernel.jit import kernel
 from esekf.kernel.models_acc import _tangent_basis, direction_model
-from esekf.kernel.rot import r_wb
+from esekf.kernel.rot import boxplus, r_wb
 from esekf.kernel.state import finite3, state_q, up_axis
 
 CAND_TAU = 1.0  # s, smoothing of a candidate magnetic reference
@@ -138,8 +138,7 @@ def _iron(x, Pb, aux, p, mag, dt_mag):
     """The online hard-iron estimate (esekf.kernel.hardiron) fed with this raw sample and
     applied: (field to use, its relative variance across up, flags, P). When the estimate
     is first trusted the disturbance reference is rebuilt from the corrected field and the
-    heading reopened by the turn the correction makes (the heading so far came from the
-    biased field, or from the gyro since)."""
+    heading is taken from it (see below)."""
     iron_feed(aux, p, mag, dt_mag)
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     was = aux[L.A_HI_OK] > 0.5
@@ -148,11 +147,19 @@ def _iron(x, Pb, aux, p, mag, dt_mag):
         return mag, 0.0, 0, Pb
     if not was:
         aux[L.A_MREF_N] = 0.0
-        a = m3.mv(R, mag)
+        # the heading so far came from the biased field (or from the gyro since), which a
+        # large offset turns by anything as the body turns: take it from the corrected field
+        # instead, as the initial alignment takes it from the first field (a world-frame
+        # turn about up by the corrected field's angle from north), and reopen it by that turn
+        # (the covariance is not reset to the turned state: the turn is no small error, and
+        # the reopening dominates what a reset would change)
         b = m3.mv(R, mc)
-        d = math.atan2(a[0], a[1]) - math.atan2(b[0], b[1])
-        d = math.atan2(math.sin(d), math.cos(d))
-        Pb = cov.add_axis_var(Pb, up_axis(R, p), d * d)
+        d = math.atan2(b[0], b[1])
+        u = up_axis(R, p)
+        q = boxplus(state_q(x), (d * u[0], d * u[1], d * u[2]), p[L.P_GLOBAL] > 0.5, p[L.P_JPL] > 0.5)
+        for i in range(4):
+            x[L.X_Q + i] = q[i]
+        Pb = cov.add_axis_var(Pb, u, d * d)
     return mc, v, L.F_MAG_IRON, Pb
 
 
