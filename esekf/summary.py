@@ -83,6 +83,10 @@ class RunSummary:
     # the log; None: never applied)
     mag_iron: bool = False
     mag_iron_since_s: float | None = None
+    # final gyro scale-factor error and its sigma (fractions, body axes): runs with the
+    # scale's states (FilterConfig.gyr_scale_sigma > 0) only
+    gyr_scale: tuple[float, float, float] | None = None
+    gyr_scale_sigma: tuple[float, float, float] | None = None
 
     def as_dict(self) -> dict:
         d = {
@@ -101,6 +105,8 @@ class RunSummary:
             "final_mag_offset": None if self.mag_offset is None else list(self.mag_offset),
             "final_mag_offset_sigma": None if self.mag_offset_sigma is None else list(self.mag_offset_sigma),
             "mag_iron_since_s": self.mag_iron_since_s,
+            "final_gyr_scale": None if self.gyr_scale is None else list(self.gyr_scale),
+            "final_gyr_scale_sigma": None if self.gyr_scale_sigma is None else list(self.gyr_scale_sigma),
         }
         d["errors"] = None if self.scores is None else self.scores.as_dict()
         return d
@@ -139,7 +145,13 @@ def summarize(log: ImuLog, results: Results, scores: Scores | None = None) -> Ru
         mag_offset_sigma=sigma,
         mag_iron=iron,
         mag_iron_since_s=since,
+        gyr_scale=_triple(results.gyr_scale),
+        gyr_scale_sigma=_triple(results.gyr_scale_sigma),
     )
+
+
+def _triple(v: np.ndarray | None) -> tuple[float, float, float] | None:
+    return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
 
 
 def format_summary(log: ImuLog, results: Results, summary: RunSummary, outputs: list[str]) -> str:
@@ -186,6 +198,15 @@ def format_summary(log: ImuLog, results: Results, summary: RunSummary, outputs: 
                 for a, v, sg in zip("xyz", summary.mag_offset, summary.mag_offset_sigma, strict=True)
             )
             + " (final, 1 sigma; the magnetometer's unit)"
+        )
+    if summary.gyr_scale is not None and summary.gyr_scale_sigma is not None:
+        lines.append(
+            "gyr scale  "
+            + ", ".join(
+                f"{a} {100 * v:+.3f} ± {100 * sg:.3f}"
+                for a, v, sg in zip("xyz", summary.gyr_scale, summary.gyr_scale_sigma, strict=True)
+            )
+            + " % (final scale-factor error, 1 sigma)"
         )
     lines += [aid_line(a) for a in summary.aids]
     sc = summary.scores
