@@ -15,7 +15,10 @@ norm (it converts known units to microtesla; the filter itself needs only the di
 
     python scripts/bench_sensors.py [--seeds 3] [--duration 120] [--broad-trials 19]
                                     [--sensors a,b] [--config FILE.toml|broad ...] [--calibrate]
-                                    [--json OUT]
+                                    [--drawn N [--first-drawn K]] [--json OUT]
+
+``--drawn N`` adds N sensors drawn at random from physical ranges (esekf.sim_population),
+one log each, and a table of the per-log ratios over them: sensors no one tuned on.
 """
 
 from __future__ import annotations
@@ -38,7 +41,9 @@ from esekf.log import ImuLog
 from esekf.metrics import score
 from esekf.run import run_filter
 from esekf.sensor import SensorCalibration
+from esekf.sim_population import drawn_sensor
 from esekf.sim_sensors import SENSORS, simulate_sensor
+from esekf.simulate import simulate
 from esekf.validate import guess_mag_unit
 
 
@@ -86,6 +91,11 @@ def main(argv: list[str] | None = None) -> int:
         "--config", action="append", help="esekf configuration, a file or a profile name (default: "
         "FilterConfig()); given several times, each gets its rows beside the same vqf figures",
     )
+    ap.add_argument(
+        "--drawn", type=int, default=0, help="also this many sensors drawn at random from physical "
+        "ranges (esekf.sim_population; one log each; sensors nobody tuned on)",
+    )
+    ap.add_argument("--first-drawn", type=int, default=0, help="seed of the first drawn sensor")
     ap.add_argument("--json", type=Path, help="write the per-log figures here")
     ap.add_argument(
         "--calibrate", action="store_true",
@@ -119,6 +129,13 @@ def main(argv: list[str] | None = None) -> int:
                    for seed in seeds]
             add(f"{name}, calibrated", units, per)
         print(f"{name}: done", file=sys.stderr, flush=True)
+    drawn: list[str] = []
+    for seed in range(args.first_drawn, args.first_drawn + args.drawn):
+        name, sim_cfg = drawn_sensor(seed, args.duration)
+        log = simulate(sim_cfg).log
+        add(name, assumed_unit(log), [one_log(log, configs)])
+        drawn.append(name)
+        print(f"{name}: done", file=sys.stderr, flush=True)
     if args.broad_trials > 0:
         import broad_common as bc
 
@@ -144,6 +161,19 @@ def main(argv: list[str] | None = None) -> int:
         e9, v9, e6, v6 = (mean(L, k) for k in ("esekf_9d", "vqf_9d", "esekf_6d", "vqf_6d"))
         print(f"| {name} | {len(L)} | {r['units']} | {e9:.2f} | {v9:.2f} | {e9 / v9:.2f}x "
               f"| {e6:.2f} | {v6:.2f} | {e6 / v6:.2f}x |")
+    if drawn:
+        print()
+        print("| drawn sensors | configuration | 9D: median ratio | logs <= 0.9x | worst "
+              "| 6D: median ratio | logs <= 0.9x | worst |")
+        print("|---|---|---|---|---|---|---|---|")
+        for tag in tags:
+            logs = [rows[n + tag]["logs"][0] for n in drawn]
+            cells = []
+            for e, v in (("esekf_9d", "vqf_9d"), ("esekf_6d", "vqf_6d")):
+                rat = np.array([d[e] / d[v] for d in logs])
+                cells += [f"{np.median(rat):.2f}x", f"{int(np.sum(rat <= 0.9))} / {len(rat)}",
+                          f"{np.max(rat):.2f}x"]
+            print(f"| {len(drawn)} | {tag.strip(' []') or 'defaults'} | " + " | ".join(cells) + " |")
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
