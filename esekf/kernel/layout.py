@@ -115,6 +115,10 @@ AUX: tuple[tuple[str, int], ...] = (
     ("hi_sol_s2", 1),  # the fit's residual variance
     ("hi_sol_d2", 1),  # the offset's squared Mahalanobis distance from zero
     ("hi_sol_age", 1),  # seconds of field since it was solved; negative: never solved
+    # the sample period the recorder keeps (s), a running mean of the steps
+    # (esekf.kernel.predict._missed_time); 0 before the first step
+    ("dt_nom", 1),
+    ("dt_missed", 1),  # the time no sample covered in the last step (s; dropped samples, a gap)
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

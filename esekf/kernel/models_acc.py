@@ -118,16 +118,18 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     flags = 0
     tau = p[L.P_ACC_LP_TAU]
     if tau > 0.0:
-        # the averages are kept in the body frame and turned with it by each predict
+        # the averages are kept in the body frame and turned with it by each predict; over
+        # dropped samples that turn was a guess, so they restart from this sample
+        restart = aux[L.A_DT_MISSED] > 0.0
         if p[L.P_ACC_LP_ORDER] > 1.5:
             # two cascaded stages of tau/2: critically damped, 40 dB/decade above 1/tau
-            alpha = min(1.0, 2.0 * dt / tau)
+            alpha = 1.0 if restart else min(1.0, 2.0 * dt / tau)
             for i in range(3):
                 aux[L.A_ALPI + i] += alpha * (acc[i] - aux[L.A_ALPI + i])
                 aux[L.A_ALPI2 + i] += alpha * (aux[L.A_ALPI + i] - aux[L.A_ALPI2 + i])
             acc = (aux[L.A_ALPI2], aux[L.A_ALPI2 + 1], aux[L.A_ALPI2 + 2])
         else:
-            alpha = min(1.0, dt / tau)
+            alpha = 1.0 if restart else min(1.0, dt / tau)
             for i in range(3):
                 aux[L.A_ALPI + i] += alpha * (acc[i] - aux[L.A_ALPI + i])
             acc = (aux[L.A_ALPI], aux[L.A_ALPI + 1], aux[L.A_ALPI + 2])

@@ -23,6 +23,11 @@ from esekf.kernel.rot import compose_body, qexp, r_wb, rotmat_h, rotmat_j
 from esekf.kernel.state import EYE3, VAR_MAX_BIAS, VAR_MAX_THETA, ZERO33, gyr_scale, state_q
 
 GAP_RATE = 1.0  # rad/s, rate uncertainty assumed while no gyro data arrive (gaps)
+# A step longer than this many nominal periods lost samples: the rate held over the missing
+# time is a guess, uncertain by GAP_RATE, as over a gap
+GAP_STEP = 1.5
+DT_NOM_GAIN = 0.01  # weight of each step in the running nominal period
+
 
 @kernel
 def transition(q, th, dq, dt, p):
@@ -69,10 +74,15 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
 
     Sola (2017) sec. 5.4.1 eq. (260); F and Q: sec. 5.4.3 eqs. (269)-(271) (local), sec. 7.2
     (global); Q's blocks are the first-order integrals of the white gyro noise and the bias
-    random walk over dt (including the dt^3/3 and dt^2/2 terms that couple them).
+    random walk over dt (including the dt^3/3 and dt^2/2 terms that couple them). A step
+    that dropped samples (longer than GAP_STEP nominal periods) integrates the mean of its
+    two samples, and the attitude's noise gains ((GAP_RATE + |w_end - w_start| / 2) m)^2 for
+    the time m no sample covers: the rotation then is known only as well as a gap's (and
+    the accelerometer's low-pass, turned by the same guess, restarts: esekf.kernel.models_acc).
     """
     flags = 0
     g0, g1, g2 = gyr[0], gyr[1], gyr[2]
+    h0, h1, h2 = aux[L.A_GYR_LAST], aux[L.A_GYR_LAST + 1], aux[L.A_GYR_LAST + 2]  # the step's start
     if not (math.isfinite(g0) and math.isfinite(g1) and math.isfinite(g2)):
         flags |= L.F_GYR_BAD
         g0, g1, g2 = aux[L.A_GYR_LAST], aux[L.A_GYR_LAST + 1], aux[L.A_GYR_LAST + 2]
@@ -108,20 +118,31 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
             Poo = m3.add_diag(Poo, q_oo)
         if sc:
             Pkk = m3.add_diag(Pkk, q_kk)
+        aux[L.A_DT_MISSED] = dt
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
               Ptk, Pbk, Pkk, Pok)  # fmt: skip
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
+    missed = _missed_time(aux, dt)
+    aux[L.A_DT_MISSED] = missed
+    q_gap = 0.0
+    if missed > 0.0:
+        # samples were dropped: the rate between the step's two samples (trapezoid), not the
+        # last one held; what it did in between is unknown by GAP_RATE plus half its change
+        d0, d1, d2 = g0 - h0, g1 - h1, g2 - h2
+        g0, g1, g2 = g0 - 0.5 * d0, g1 - 0.5 * d1, g2 - 0.5 * d2
+        q_gap = ((GAP_RATE + 0.5 * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)) * missed) ** 2
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
     if sc:
         # its own path, so that the filter without the scale's states keeps its arithmetic
         # (fusions of multiplies and adds depend on the surrounding code)
         return _predict_scaled(x, Pb, aux, p, dt, flags, (w0, w1, w2), ng2, nb2, q_bb, q_oo, off, var_off,
-                               q_kk, var_sc)  # fmt: skip
+                               q_kk, var_sc, q_gap)  # fmt: skip
     th = (w0 * dt, w1 * dt, w2 * dt)
     # white rate noise growing with |w - b|: q_tt gains (k |w - b|)^2 dt
     kr = p[L.P_GYR_RATE_NOISE]
     q_tt = (ng2 + kr * kr * (w0 * w0 + w1 * w1 + w2 * w2)) * dt + nb2 * dt * dt * dt / 3.0
+    q_tt += q_gap
     dq = qexp(th[0], th[1], th[2])
     q = state_q(x)
     A, B = transition(q, th, dq, dt, p)
@@ -134,13 +155,14 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
 
 
 @kernel
-def _predict_scaled(x, Pb, aux, p, dt, flags, u, ng2, nb2, q_bb, q_oo, off, var_off, q_kk, var_sc):
+def _predict_scaled(x, Pb, aux, p, dt, flags, u, ng2, nb2, q_bb, q_oo, off, var_off, q_kk, var_sc, q_gap):
     """:func:`predict_blocks` from the rate on, with the scale's states: u = w_m - b."""
     k = gyr_scale(aux)
     w0, w1, w2 = k[0] * u[0], k[1] * u[1], k[2] * u[2]
     th = (w0 * dt, w1 * dt, w2 * dt)
     kr = p[L.P_GYR_RATE_NOISE]
     q_tt = (ng2 + kr * kr * (w0 * w0 + w1 * w1 + w2 * w2)) * dt + nb2 * dt * dt * dt / 3.0
+    q_tt += q_gap
     dq = qexp(th[0], th[1], th[2])
     q = state_q(x)
     A, B = transition(q, th, dq, dt, p)
@@ -155,6 +177,25 @@ def _predict_scaled(x, Pb, aux, p, dt, flags, u, ng2, nb2, q_bb, q_oo, off, var_
     P6 = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, False)
     flags, P1 = _finish(x, P1, aux, p, q, dq, A, flags, off, var_off, True, var_sc)
     return flags, P1, A, B, P6
+
+
+@kernel
+def _missed_time(aux, dt):
+    """The part of a step (s) that no sample covers: dt less the nominal period where the
+    step is longer than GAP_STEP periods (samples were dropped), else 0.
+
+    Every step moves the nominal period (aux dt_nom) by DT_NOM_GAIN of its difference from
+    it, the step clipped to within GAP_STEP of it: one dropped stretch hardly moves it, and a
+    recorder that changes its rate (or a first step that was not a regular one) is followed
+    within a few hundred steps.
+    """
+    tn = aux[L.A_DT_NOM]
+    if tn <= 0.0:
+        aux[L.A_DT_NOM] = dt
+        return 0.0
+    hi = GAP_STEP * tn
+    aux[L.A_DT_NOM] = tn + DT_NOM_GAIN * (min(max(dt, tn / GAP_STEP), hi) - tn)
+    return dt - tn if dt > hi else 0.0
 
 
 @kernel

@@ -1,0 +1,100 @@
+"""Steps that dropped samples (a recorder losing a stretch of the log): the attitude's
+uncertainty grows by the rotation no sample saw (esekf.kernel.predict._missed_time), so the
+filter's stated covariance covers the error it made across the stretch and the
+accelerometer puts the tilt right within seconds; regular, jittered stamps and a recorder
+that changes its rate are not taken for dropped samples.
+
+Truth is the simulator's (its recorder drops a stretch of true samples; the log keeps the
+stamps of the rest).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+from test_filter_consistency import matched
+
+import quatlib
+from esekf.config import FilterConfig
+from esekf.filter import Eskf
+from esekf.kernel import layout as L
+from esekf.metrics import error_angles_deg
+from esekf.run import run_arrays
+from esekf.simulate import SimConfig, simulate
+
+# fast, hand-held motion at 200 Hz; DROP_S of it at DROP_AT_S is lost
+MOVING = SimConfig(duration_s=20.0, rate_hz=200.0, rest_start_s=2.0, rest_end_s=0.0, max_rate=4.0,
+                   rate_bandwidth_hz=1.0)  # fmt: skip
+DROP_AT_S, DROP_S = 12.0, 0.3
+RUNS = 12
+
+
+def _dropped(sim, cfg: FilterConfig, blind_after: bool = False, **kw):
+    """The filter over the simulated log less DROP_S of samples from DROP_AT_S, the truth of
+    the samples it got and the index k of the first one after the stretch. blind_after: its
+    accelerometer and magnetometer samples at k are NaN (skipped), so that row k holds the
+    prediction across the stretch."""
+    log = sim.log
+    t = log.t_s
+    keep = ~((t >= DROP_AT_S) & (t < DROP_AT_S + DROP_S))
+    k = int(np.searchsorted(t[keep], DROP_AT_S))
+    acc, mag = log.acc_b[keep], log.mag_b[keep]
+    if blind_after:
+        acc, mag = acc.copy(), mag.copy()
+        acc[k] = mag[k] = np.nan
+    m = (mag, log.mag_new[keep]) if cfg.use_mag else (None, None)
+    r = run_arrays(log.t_ns[keep], log.gyr_b[keep], acc, *m, cfg, **kw)
+    return r, sim.q_wb[keep], k
+
+
+def test_the_covariance_covers_the_rotation_the_dropped_samples_took():
+    """NEES of the attitude predicted across the stretch, over RUNS logs: within the
+    chi-square bound of 3 RUNS degrees of freedom (9D, so that the heading is known up to
+    the stretch; the filter's noise model is the simulator's, so that only the missing
+    samples can make it over-confident)."""
+    nees = []
+    for seed in range(RUNS):
+        sc = replace(MOVING, seed=seed)
+        r, q_true, k = _dropped(simulate(sc), matched(sc), blind_after=True, store_cov=True)
+        assert r.flag("acc_bad")[k] and not r.flag("acc_used")[k]
+        e = quatlib.Log(quatlib.product(quatlib.conjugate(r.q_wb[k]), q_true[k]))
+        nees.append(float(e @ np.linalg.solve(r.cov[k, :3, :3], e)))
+    assert np.mean(nees) < chi2.ppf(0.999, 3 * RUNS) / RUNS, nees
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_tilt_is_right_again_within_seconds_of_the_dropped_stretch(seed):
+    """With the defaults: the inclination error 2-5 s after the stretch is back within 1.5 deg
+    (the accelerometer's correction, once the filter knows it is unsure)."""
+    r, q_true, k = _dropped(simulate(replace(MOVING, seed=seed)), FilterConfig(use_mag=False))
+    t = r.t_s
+    after = (t > t[k] + 2.0) & (t < t[k] + 5.0)
+    incl = error_angles_deg(r.q_wb, q_true)[2]
+    assert np.sqrt(np.mean(incl[after] ** 2)) < 1.5
+
+
+def _nominal_after(t_ns: np.ndarray, gyr: np.ndarray, acc: np.ndarray) -> np.ndarray:
+    """The filter's nominal period after each sample, stepped through the step API."""
+    f = Eskf(FilterConfig(use_mag=False))
+    out = np.empty(t_ns.shape[0])
+    for i in range(t_ns.shape[0]):
+        f.step((t_ns[i] - t_ns[i - 1]) * 1e-9 if i else 0.0, gyr[i], acc[i], None)
+        out[i] = f._aux[L.A_DT_NOM]
+    return out
+
+
+def test_jittered_stamps_and_a_change_of_rate_are_not_dropped_samples():
+    log = simulate(SimConfig(duration_s=20.0, rate_hz=200.0, stamp_jitter_s=0.1 / 200.0, seed=4)).log
+    tn = _nominal_after(log.t_ns, log.gyr_b, log.acc_b)
+    # stamps jittered by a tenth of the period: the nominal period stays the recorder's
+    np.testing.assert_allclose(tn[200:], 1.0 / 200.0, rtol=0.02)
+    log = simulate(SimConfig(duration_s=20.0, rate_hz=200.0, seed=4)).log
+    # the same samples, the second half recorded at half the rate: followed within seconds
+    half = log.t_ns.shape[0] // 2
+    keep = np.r_[np.arange(half), np.arange(half, log.t_ns.shape[0], 2)]
+    tn2 = _nominal_after(log.t_ns[keep], log.gyr_b[keep], log.acc_b[keep])
+    t2 = (log.t_ns[keep] - log.t_ns[0]) * 1e-9
+    np.testing.assert_allclose(tn2[t2 > t2[half] + 5.0], 1.0 / 100.0, rtol=0.02)
