@@ -6,8 +6,8 @@ the cache holds a function is read from numba's cache index (the same check numb
 before compiling: this numba version and the source file's stamp); where that cannot be
 told, the notice follows if loading takes longer than a second.
 
-Where the native library (esekf.native) is there, a run without the smoother loads it and
-nothing else: numba is not imported. Where it is not, the run that loads (or compiles) the
+Where the native library (esekf.native) is there, a run loads it and nothing else: numba
+is not imported. Where it is not, the run that loads (or compiles) the
 filter with numba also starts writing it, in a process of its own (esekf.native_build.start),
 and goes on without waiting for it.
 
@@ -107,14 +107,14 @@ def _calls(smoother: bool, csv: bool = False) -> list[tuple[object, tuple]]:
         (store_records, (recs, z(2), z(), z(), z(2), z(), z(), z(), z(3), z(3))),
     ]
     if smoother:
-        from esekf.smoother import _backward, _fuse, _with_heading_of
+        from esekf.smoother_passes import backward, fuse, with_heading_of
 
         smoothing = (z(6, 6), z(7), z(6, 6), z(6, 6))  # P_post, x_prior, P_prior, F
         calls += [
             (run_log_recording, (*inputs, z(4), z(3), recs, flags, *smoothing, *no_aids())),
-            (_backward, (z(4), z(3), z(6, 6), z(7), z(6, 6), z(6, 6), False, z(4), z(3), z(6, 6))),
-            (_fuse, (z(4), z(3), z(6, 6), z(4), z(3), z(6, 6), False, z(4), z(3), z(6, 6))),
-            (_with_heading_of, (z(4), z(4), z(4))),
+            (backward, (z(4), z(3), z(6, 6), z(7), z(6, 6), z(6, 6), False, z(4), z(3), z(6, 6))),
+            (fuse, (z(4), z(3), z(6, 6), z(4), z(3), z(6, 6), False, z(4), z(3), z(6, 6))),
+            (with_heading_of, (z(4), z(4), z(4))),
         ]
     if csv:
         from esekf.writers import csv_format
@@ -131,12 +131,14 @@ def load(
     esekf.smoother.smooth needs; csv: also what writing estimates to CSV needs. enabled:
     False for --quiet.
 
-    Where the native library (esekf.native) is there, a run without the smoother loads
-    nothing else; where it is not, this run starts writing it in a process of its own once
-    numba has loaded or compiled the filter."""
+    Where the native library (esekf.native) is there, a run loads nothing else; where it
+    is not, this run starts writing it in a process of its own once numba has loaded or
+    compiled the filter.
+    """
     from esekf import native
 
-    if not smoother and native.library() is not None:
+    lib = native.library()
+    if lib is not None and (not smoother or all(name in lib for name in native.SMOOTHER_ENTRIES)):
         return  # the native library holds all such a run calls: numba is not even imported
     stream = stream if stream is not None else sys.stderr
     calls = _calls(smoother, csv=csv)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import difflib
 import math
-import tomllib
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -314,6 +313,8 @@ def config_path(name: str | Path) -> Path:
 def read_toml(path: str | Path) -> dict[str, Any]:
     """A configuration file's (or a named profile's) tables; a missing or malformed file is a
     ValueError naming it."""
+    import tomllib  # here: a run without a configuration file has no use for it
+
     path = config_path(path)
     try:
         return tomllib.loads(path.read_text())

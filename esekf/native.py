@@ -29,7 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DIR_ENV", "ENTRY_POINTS", "ENV", "cache_dir", "enabled", "entry", "key", "library", "paths"]
+__all__ = [
+    "DIR_ENV", "ENTRY_POINTS", "ENV", "SMOOTHER_ENTRIES", "cache_dir", "enabled", "entry", "key", "library",
+    "paths",
+]  # fmt: skip
 
 ENV = "ESEKF_NATIVE"  # "0": numba always
 DIR_ENV = "ESEKF_NATIVE_DIR"  # the library's folder (default: the per-user cache folder)
@@ -38,8 +41,14 @@ FORMAT = 1  # the manifest's and the calling convention's version
 ENTRY_POINTS = {
     "run_log": ("esekf.kernel.loop", "run_log"),
     "store_records": ("esekf.kernel.loop", "store_records"),
+    "run_log_recording": ("esekf.kernel.loop", "run_log_recording"),
+    "smooth_backward": ("esekf.smoother_passes", "backward"),
+    "smooth_fuse": ("esekf.smoother_passes", "fuse"),
+    "smooth_heading": ("esekf.smoother_passes", "with_heading_of"),
     "csv_format": ("esekf.writers.csv_format", "_format"),
 }
+# The entry points esekf.smoother.smooth calls besides run_log.
+SMOOTHER_ENTRIES = ("run_log_recording", "smooth_backward", "smooth_fuse", "smooth_heading")
 KEY_SYMBOL = "esekf_native_key"  # a char array in the library: the key it was built for
 ERROR_SYMBOL = "esekf_native_error"  # an int the library sets where compiled code raised
 # numba settings that change the code it generates (they go into the key)

@@ -100,7 +100,7 @@ class AidInputs:
     def results(self, st: np.ndarray, out: np.ndarray) -> tuple[AidResults, ...]:
         if not self.aids:
             return ()
-        from esekf.kernel.update import FORCED, GATED, USED  # imports numba (the codes live there)
+        from esekf.kernel.outcomes import FORCED, GATED, USED
 
         rows = np.empty_like(out)
         rows[self.order] = out  # back to each stream's own order, streams one after another

@@ -347,7 +347,7 @@ MUTANTS: tuple[Mutant, ...] = (
     # -- smoother -------------------------------------------------------------------------
     Mutant(
         "smoother-rts-gain-transposed",
-        "esekf/smoother.py",
+        "esekf/smoother_passes.py",
         "s += Ct[j, i] * e[j]",
         "s += Ct[i, j] * e[j]",
         (SM,),
@@ -355,7 +355,7 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     Mutant(
         "smoother-fusion-error-side",
-        "esekf/smoother.py",
+        "esekf/smoother_passes.py",
         "d[:] = boxminus(q_b[k], qf, True, False)",
         "d[:] = boxminus(q_b[k], qf, False, False)",
         (SM,),

@@ -80,14 +80,15 @@ def test_editing_an_inlined_file_recompiles_with_a_warm_cache(tmp_path):
 
 
 def test_every_compiled_function_of_the_package_carries_the_whole_source_stamp():
-    from esekf import mag_delay, smoother
+    from esekf import mag_delay, smoother_passes
     from esekf.kernel import cache, cov, loop, rot, step
 
     assert {f.relative_to(cache.PACKAGE).as_posix() for f in cache.source_files()} >= {
         "kernel/cov.py", "kernel/jit.py", "kernel/layout.py", "kernel/loop.py", "kernel/mat3.py",
-        "kernel/rot.py", "kernel/step.py", "smoother.py", "mag_delay.py",
+        "kernel/rot.py", "kernel/step.py", "smoother.py", "smoother_passes.py", "mag_delay.py",
     }  # fmt: skip
-    for fn in (rot.qmul_h, cov.reset, step.step, loop.run_log, smoother._backward, mag_delay._integrate):
+    fns = (rot.qmul_h, cov.reset, step.step, loop.run_log, smoother_passes.backward, mag_delay._integrate)
+    for fn in fns:
         locator = fn._cache._impl.locator
         assert isinstance(locator, cache._WholeSourceStamp), fn
         assert locator.get_source_stamp() == cache.stamp()

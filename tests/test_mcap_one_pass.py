@@ -36,9 +36,9 @@ def test_each_chunk_is_decompressed_once(tmp_path, monkeypatch):
     monkeypatch.setattr(McapFile, "_decompress", counted)
     log = read_log(path)
     assert len(seen) > 5  # many chunks, each holding messages of every topic
-    first = min(seen)
-    # the reference's choice reads the first message of a candidate (the first chunk) once more
-    assert all(c == 1 for off, c in seen.items() if off != first) and seen[first] <= 2, seen
+    # the reference's choice reads the first message of each candidate (in the first chunk):
+    # that chunk's bytes are kept for the pass over the topics, not decompressed again
+    assert all(c == 1 for c in seen.values()), seen
     assert log.truth is not None and log.has_mag and log.score_mask is not None
 
     # the same as each topic read on its own

@@ -189,7 +189,7 @@ def test_average_inclination_beats_both_on_real_data(broad_dir):
 def test_with_heading_of_keeps_one_inclination_and_the_other_heading(a, b):
     """Property: the combined attitude has q_tilt's inclination (where world up lies in the
     body) and differs from q_heading by a swing only (no twist about the vertical)."""
-    from esekf.smoother import _with_heading_of
+    from esekf.smoother_passes import with_heading_of
 
     qa, qb = np.array(a), np.array(b)
     assume(np.linalg.norm(qa) > 0.1 and np.linalg.norm(qb) > 0.1)
@@ -197,7 +197,7 @@ def test_with_heading_of_keeps_one_inclination_and_the_other_heading(a, b):
     e = quatlib.product(qb, quatlib.conjugate(qa))
     assume(np.hypot(e[0], e[3]) > 1e-6)  # a half-turn about a horizontal axis has no twist
     out = np.empty((1, 4))
-    _with_heading_of(qa[None], qb[None], out)
+    with_heading_of(qa[None], qb[None], out)
     up = np.array([0.0, 0.0, 1.0])
     np.testing.assert_allclose(
         quatlib.rotate(quatlib.conjugate(out[0]), up), quatlib.rotate(quatlib.conjugate(qa), up), atol=1e-9

@@ -30,6 +30,7 @@ from esekf.kernel import cov
 from esekf.kernel import mat3 as m3
 from esekf.kernel.jit import kernel
 from esekf.kernel.layout import A_GS, A_GS_HOLD, A_MO, P_GLOBAL, P_GYR_SCALE_MAX, P_JPL, X_B, X_Q
+from esekf.kernel.outcomes import BAD, FORCED, GATED, USED  # measure()'s outcomes
 from esekf.kernel.rot import boxplus
 from esekf.kernel.state import state_q
 
@@ -38,11 +39,6 @@ ROWS2 = 2
 IDENT_THETA = 3
 IDENT_BIAS = 4
 
-# outcomes of measure()
-BAD = 0  # S not positive definite: nothing done
-GATED = 1  # rejected by the gate
-USED = 2
-FORCED = 3  # used although gated: it had been gated for the timeout
 
 NO_GAIN = ((0.0, 0.0, 1.0), 0, (0.0, 0.0, 1.0), 0, 1.0)
 NO_REOPEN = ((0.0, 0.0, 1.0), 0.0, 0.0)

@@ -196,6 +196,9 @@ class McapFile:
         self.index_note = ""
         self._segments: list[_Chunk | _Loose] = []
         self._local = threading.local()  # one zstd decompressor per thread
+        # chunk offset -> its decompressed bytes, kept by first_message for the pass that
+        # reads the topics next (the first chunk, which the truth's choice looks into)
+        self._kept: dict[int, bytes] = {}
         try:
             self._file = open(path, "rb")
         except OSError as e:
@@ -212,6 +215,7 @@ class McapFile:
 
     # -- lifetime ---------------------------------------------------------------------
     def close(self) -> None:
+        self._kept = {}
         mm = getattr(self, "_mm", None)
         if mm is not None:
             try:
@@ -700,7 +704,9 @@ class McapFile:
             rec = np.sort(np.asarray(pos, np.int64)) - seg.start
             return self._batch(buf, rec, want_arr, f"the messages at bytes {seg.start}-{seg.end}")
         where = f"the chunk at byte {seg.offset}"
-        data = self._decompress(seg)
+        data = self._kept.pop(seg.offset, None)
+        if data is None:
+            data = self._decompress(seg)
         rec = None
         checked = False
         if seg.scanned is None and seg.message_index is not None:
@@ -795,8 +801,16 @@ class McapFile:
         return self.map_batches(channel_ids, lambda b: b, threads=1)
 
     def first_message(self, channel_id: int) -> bytes | None:
-        """The serialized data of the channel's first message in file order, or None."""
-        for b in self.batches([channel_id]):
+        """The serialized data of the channel's first message in file order, or None. Its
+        chunk's bytes are kept for the next read of that chunk (one chunk at a time)."""
+        for seg in self._segments:
+            if not self._wanted(seg, [channel_id]):
+                continue
+            b = self._load(seg, [channel_id])
+            if b is None:
+                continue
+            if isinstance(seg, _Chunk):
+                self._kept = {seg.offset: b.buf}
             d, n = int(b.data_pos[0]), int(b.data_len[0])
             return bytes(b.buf[d : d + n])
         return None

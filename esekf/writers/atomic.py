@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import secrets
 import shutil
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -21,7 +20,7 @@ __all__ = ["atomic_output", "atomic_outputs", "clashing_output", "same_file"]
 def _temp_for(path: Path) -> Path:
     # Hidden, unique, and with the destination's suffix: writers that pick the format from
     # the name (matplotlib, Rerun) still see ".png" / ".rrd".
-    return path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    return path.with_name(f".{path.name}.{os.urandom(4).hex()}.tmp{path.suffix}")  # not secrets: its import (hmac, OpenSSL) is start-up time
 
 
 def _remove(path: Path) -> None:
