@@ -24,6 +24,7 @@ builder's output goes to a log file there.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import shutil
@@ -42,13 +43,18 @@ __all__ = ["build", "possible", "sample_calls", "start"]
 # s: a lock file older than this is a builder that died (a build takes minutes at most)
 LOCK_STALE_S = 3600.0
 
-# The C part: the key, and the numba runtime functions the compiled code references but
-# never reaches (numba's helper library is not loaded in a process without numba): the
-# error path's hooks, and the reference counting's release of memory, which arrays made
-# from pointers never own. Each flags an error if reached; the GIL is taken as numba
-# would take it, since the compiled error path then calls the Python C API.
+# The C part: the key; the numba runtime functions the compiled code references on its
+# error path, which numba's helper library would provide (it is not loaded in a process
+# without numba): each flags an error, taking the GIL as numba would, since the compiled
+# error path then calls the Python C API; and the memory manager's allocation and release
+# (the smoother's passes make their scratch arrays), as numba's runtime (nrt.cpp) does
+# them: one malloc'd block holding the MemInfo and the data behind it, freed with its
+# destructor when the compiled code's reference count (inlined) reaches zero. The MemInfo's
+# layout is numba's (its version is in the key; the bit-for-bit tests check the result).
 _RUNTIME_C = """
 #include <stddef.h>
+#include <stdint.h>
+#include <stdlib.h>
 extern int PyGILState_Ensure(void);
 extern void PyGILState_Release(int);
 const char %(key_symbol)s[] = "%(key)s";
@@ -62,8 +68,28 @@ void *numba_unpickle(const char *data, int n, const char *hashed) {
 void *numba_runtime_build_excinfo_struct(void *gv, void *args) {
     (void)gv; (void)args; %(error_symbol)s = 1; return NULL;
 }
-void NRT_MemInfo_call_dtor(void *mi) { (void)mi; %(error_symbol)s = 1; }
-void NRT_Free(void *p) { (void)p; %(error_symbol)s = 1; }
+typedef void (*esekf_dtor)(void *data, size_t size, void *info);
+typedef struct {
+    size_t refct; esekf_dtor dtor; void *dtor_info; void *data; size_t size; void *external_allocator;
+} esekf_meminfo;
+void *NRT_Allocate(size_t size) { return malloc(size); }
+void NRT_Free(void *p) { free(p); }
+static esekf_meminfo *esekf_meminfo_new(size_t size, size_t align) {
+    esekf_meminfo *mi = malloc(sizeof(esekf_meminfo) + size + 2 * align);
+    if (mi == NULL) { %(error_symbol)s = 1; return NULL; }
+    uintptr_t data = (uintptr_t)(mi + 1);
+    if (align > 1 && data %% align) data += align - data %% align;
+    mi->refct = 1; mi->dtor = NULL; mi->dtor_info = NULL; mi->data = (void *)data; mi->size = size;
+    mi->external_allocator = NULL;
+    return mi;
+}
+void *NRT_MemInfo_alloc(size_t size) { return esekf_meminfo_new(size, 0); }
+void *NRT_MemInfo_alloc_aligned(size_t size, unsigned align) { return esekf_meminfo_new(size, align); }
+void NRT_MemInfo_call_dtor(void *p) {
+    esekf_meminfo *mi = p;
+    if (mi->dtor) mi->dtor(mi->data, mi->size, mi->dtor_info);
+    free(mi);
+}
 """
 
 
@@ -180,6 +206,8 @@ def build(k: str | None = None) -> Path | None:
             )  # fmt: skip
             if done.returncode != 0 or not out.is_file():
                 raise RuntimeError(done.stderr.decode(errors="replace"))
+            # a symbol the compiled code needs and nothing defines shows only when loading
+            ctypes.CDLL(str(out))
             meta = work / "lib.json"
             meta.write_text(json.dumps({"format": native.FORMAT, "key": k, "entries": entries}))
             # the library first: a manifest names only a library that is complete

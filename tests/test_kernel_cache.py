@@ -158,3 +158,34 @@ def test_the_cache_machinery_itself_is_stamped(name):
     from esekf.kernel import cache
 
     assert cache.PACKAGE / name in cache.source_files()
+
+
+def test_numbas_version_is_read_beside_its_package_as_its_metadata_says(tmp_path, monkeypatch):
+    """The stamp's numba version comes from the METADATA beside the package an import would
+    load (importlib.metadata not imported); where that is not one clear answer, from
+    importlib.metadata."""
+    import sys
+    from importlib import metadata
+
+    import numba
+
+    from esekf.kernel import sources
+
+    assert sources._version_beside_package("numba") == numba.__version__ == metadata.version("numba")
+    site = tmp_path / "site"
+    (site / "fakepkg").mkdir(parents=True)
+    (site / "fakepkg" / "__init__.py").write_text("")
+    info = site / "fakepkg-1.2.3.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fakepkg\nVersion: 1.2.3\n\nVersion: 9\n")
+    monkeypatch.syspath_prepend(str(site))
+    assert sources._version_beside_package("fakepkg") == "1.2.3"
+    other = site / "fakepkg-2.0.dist-info"  # two installs' leftovers: no clear answer
+    other.mkdir()
+    (other / "METADATA").write_text("Name: fakepkg\nVersion: 2.0\n")
+    assert sources._version_beside_package("fakepkg") is None
+    other.rename(site / "fakepkg-1.2.3x.dist-info")
+    (site / "fakepkg-1.2.3x.dist-info" / "METADATA").write_text("Name: anotherpkg\nVersion: 1.2.3\n")
+    assert sources._version_beside_package("fakepkg") is None  # names another package
+    assert sources._version_beside_package("not_installed_anywhere") is None
+    assert "fakepkg" not in sys.modules  # looked up, never imported

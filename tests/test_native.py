@@ -99,6 +99,35 @@ def test_native_gives_numbas_numbers_bit_for_bit_on_a_simulated_9d_log_with_an_a
     _same(a, b)
 
 
+def _smoothed_native_and_numba(monkeypatch, log, config=None):
+    from esekf.smoother import smooth
+
+    assert all(isinstance(native.entry(n), native.NativeEntry) for n in native.SMOOTHER_ENTRIES)
+    a = smooth(log, config)
+    monkeypatch.setenv(native.ENV, "0")
+    assert not any(isinstance(native.entry(n), native.NativeEntry) for n in native.SMOOTHER_ENTRIES)
+    b = smooth(log, config)
+    monkeypatch.setenv(native.ENV, "1")
+    return a, b
+
+
+def test_native_smooths_the_sample_bit_for_bit_as_numba(on, monkeypatch):
+    """9D without aiding: every pass (RTS, the reversed filter, the fusion, the heading swap
+    of the midpoint) and the slow forward heading."""
+    a, b = _smoothed_native_and_numba(monkeypatch, read_log(sample_log()))
+    assert a.meta["smoothed"] == "average" and np.isfinite(a.q_wb).all()
+    _same(a, b)
+
+
+def test_native_smooths_a_6d_global_error_log_with_an_aid_bit_for_bit_as_numba(on, monkeypatch):
+    sim = simulate(SimConfig(duration_s=40.0, seed=7, aid_rate_hz=10.0, aid_gaps=1, aid_gap_s=2.0,
+                             aid_yaw_offset_deg=20.0))  # fmt: skip
+    log = dataclasses.replace(sim.log, aids=(sim.aid,))
+    a, b = _smoothed_native_and_numba(monkeypatch, log, FilterConfig(use_mag=False, error="global"))
+    assert len(a.aids) == 1 and a.aids[0].used.any()
+    _same(a, b)
+
+
 def test_the_csv_cells_are_numbas_bytes(on, monkeypatch):
     from esekf.writers.csv_text import format_rows
 
@@ -191,26 +220,60 @@ def test_a_failed_build_is_not_tried_again(on, monkeypatch, tmp_path):
     assert not native_build.possible()
 
 
+def test_a_library_that_does_not_load_is_not_installed(on, monkeypatch, tmp_path):
+    """A symbol the compiled code needs that the C part does not define (here the smoother
+    passes' allocation) links, but fails to load: the build says so and installs nothing."""
+    from esekf import native_build
+
+    missing = native_build._RUNTIME_C.replace("void *NRT_MemInfo_alloc_aligned(", "void *esekf_unused(")
+    assert missing != native_build._RUNTIME_C
+    monkeypatch.setattr(native_build, "_RUNTIME_C", missing)
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path / "lib"))
+    native.forget()
+    assert native_build.build() is None
+    so, manifest = native.paths()
+    assert not so.exists() and not manifest.exists()
+    assert "NRT_MemInfo_alloc_aligned" in so.with_suffix(".failed").read_text()
+
+
 _REPLAY = (
     "import sys\n"
     "from esekf.cli import main\n"
-    "assert main(['replay', '--rerun', 'none', '--out', sys.argv[1], '-q']) == 0\n"
-    "print('numba' in sys.modules, 'esekf.kernel.jit' in sys.modules)\n"
+    "assert main(['replay', *sys.argv[2:], '--rerun', 'none', '--out', sys.argv[1], '-q']) == 0\n"
+    "print('numba' in sys.modules, 'esekf.kernel.jit' in sys.modules, 'importlib.metadata' in sys.modules)\n"
 )
 
 
-def test_a_warm_replay_imports_no_numba_and_writes_numbas_bytes(on, tmp_path):
-    env = dict(cli_env(), ESEKF_NATIVE="1", ESEKF_NATIVE_DIR=str(on))
-    p = subprocess.run([sys.executable, "-c", _REPLAY, str(tmp_path / "n.csv")], env=env, cwd=tmp_path,
+def _replays(env, tmp_path, *args: str, metadata: bool = False) -> None:
+    """The replay with the library (no numba; no importlib.metadata unless metadata, since
+    numba's version is read beside its package), then with ESEKF_NATIVE=0 (numba's code):
+    the same CSV bytes."""
+    env = dict(env, ESEKF_NATIVE="1")
+    p = subprocess.run([sys.executable, "-c", _REPLAY, str(tmp_path / "n.csv"), *args], env=env, cwd=tmp_path,
                        capture_output=True, text=True, timeout=600)  # fmt: skip
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split() == ["False", "False"]
+    assert p.stdout.split()[:2] == ["False", "False"]
+    assert metadata or p.stdout.split()[2] == "False"
     env["ESEKF_NATIVE"] = "0"
-    p = subprocess.run([sys.executable, "-c", _REPLAY, str(tmp_path / "j.csv")], env=env, cwd=tmp_path,
+    p = subprocess.run([sys.executable, "-c", _REPLAY, str(tmp_path / "j.csv"), *args], env=env, cwd=tmp_path,
                        capture_output=True, text=True, timeout=600)  # fmt: skip
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split() == ["True", "True"]  # ESEKF_NATIVE=0: numba's code
+    assert p.stdout.split()[:2] == ["True", "True"]  # ESEKF_NATIVE=0: numba's code
     assert (tmp_path / "n.csv").read_bytes() == (tmp_path / "j.csv").read_bytes()
+
+
+def test_a_warm_replay_imports_no_numba_and_writes_numbas_bytes(on, tmp_path):
+    _replays(dict(cli_env(), ESEKF_NATIVE_DIR=str(on)), tmp_path)
+
+
+def test_a_warm_smoothed_replay_with_an_aid_imports_no_numba_and_writes_numbas_bytes(on, tmp_path):
+    from esekf.writers.ros2_log import write_ros2_log
+
+    sim = simulate(SimConfig(duration_s=30.0, seed=3, aid_rate_hz=10.0, aid_yaw_offset_deg=30.0))
+    log = write_ros2_log(sim.log, tmp_path / "sim.mcap", aids=[sim.aid])
+    env = dict(cli_env(), ESEKF_NATIVE_DIR=str(on))
+    # (scipy, which the smoother's heading filter imports, reads package metadata itself)
+    _replays(env, tmp_path, str(log), "--aid-topic", sim.aid.name, "--smooth", metadata=True)
 
 
 class _Terminal(io.StringIO):
