@@ -18,8 +18,10 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   horizontal field) is below mag_iron_tol, and only where the offset is certainly there
   (SIGNIFICANT, with the evidence counted once per SIGNIFICANCE_TIME): correcting a
   calibrated field by a noisy estimate of zero, or by what a disturbance did to the fit,
-  only adds error. Until trusted, the raw field goes to the filter's usual norm and dip
-  detector.
+  only adds error. An offset that turns the raw field's heading by many times its own
+  uncertainty is applied before that (provisionally, up to PROVISIONAL_TOL times
+  mag_iron_tol), once the field has stayed on the fit's sphere for QUIET_TIME. Until
+  trusted, the raw field goes to the filter's usual norm and dip detector.
 - Robustness: a sample whose residual is beyond ROBUST_K times its predicted std (the fit's
   scatter and the parameters' uncertainty at that direction) enters with weight
   (ROBUST_K std / |residual|)^2; once the fit is trusted, an episode of such samples (a
@@ -62,6 +64,16 @@ SOLVE_FRACTION = 0.02
 # squared Mahalanobis distance of the offset from zero (3 dof) beyond which it is certainly
 # there (about 4 sigma)
 SIGNIFICANT = 25.0
+# a large offset turns the raw field's heading by far more than the fit's uncertainty does:
+# it is applied provisionally (hi_ok 0.6) once its uncertainty across up is below
+# PROVISIONAL_TOL times mag_iron_tol and its part across up exceeds RAW_K times that
+# uncertainty, kept while the uncertainty stays below twice that; only where the offset is
+# significant and the field has stayed on the fit's sphere for QUIET_TIME (a field that left
+# it, a magnet brought near, leaves the fit a mixture of two fields for a while). It does not
+# arm the episode rejection: a fit not yet settled keeps learning from every sample.
+PROVISIONAL_TOL = 3.5
+RAW_K = 4.0
+QUIET_TIME = 10.0  # s
 
 
 @kernel
@@ -160,7 +172,8 @@ def iron_feed(aux, p, mag, dt):
             # whole episode is left out (for at most mag_newref_time: a field that stays
             # different that long is the new one).
             aux[L.A_HI_Z] += min(1.0, dt / EPISODE_TIME) * (min(z, 10.0 * k2) - aux[L.A_HI_Z])
-            if aux[L.A_HI_OK] > 0.5 and aux[L.A_HI_Z] > k2:
+            aux[L.A_HI_QUIET_T] = 0.0 if aux[L.A_HI_Z] > k2 else aux[L.A_HI_QUIET_T] + dt
+            if aux[L.A_HI_OK] > 0.8 and aux[L.A_HI_Z] > k2:
                 aux[L.A_HI_REJ_T] += dt
                 if aux[L.A_HI_REJ_T] < p[L.P_MAG_NEWREF_TIME]:
                     return  # the moments stay as they are, and so does their solution
@@ -194,6 +207,7 @@ def iron_correct(aux, p, mag, up):
     ok, b, c, Sb, _, d2 = iron_solution(aux)
     r2 = c + m3.dot(b, b)
     trusted = False
+    level = 0.0
     v = 0.0
     sc = aux[L.A_HI_SCALE]
     if ok and r2 > 0.0:
@@ -206,17 +220,30 @@ def iron_correct(aux, p, mag, up):
         Su = m3.mv(Sb, up)
         v = max(0.0, (Sb[0] + Sb[4] + Sb[8]) - m3.dot(up, Su)) / max(h2, 1e-300)
         tol = p[L.P_MAG_IRON_TOL]
+        old = aux[L.A_HI_OK]
+        lt = PROVISIONAL_TOL * tol
+        prov = d2 > SIGNIFICANT and aux[L.A_HI_QUIET_T] >= QUIET_TIME
         if aux[L.A_HI_REJ_T] > 0.0:
             # an episode left out of the fit: this sample's field is not the one the fit
             # describes, so its horizontal part says nothing about the offset's trust
-            trusted = aux[L.A_HI_OK] > 0.5
-        elif aux[L.A_HI_OK] > 0.5:
-            trusted = v < 4.0 * tol * tol  # hysteresis: kept until its uncertainty doubles
-        else:
+            level = old
+        elif old > 0.8 and v < 4.0 * tol * tol:
+            level = 1.0  # hysteresis: kept until its uncertainty doubles
+        elif v < tol * tol and d2 > SIGNIFICANT:
             # applied only where the fit shows an offset for sure: correcting a calibrated
             # field by a noisy estimate of zero (or by a disturbance's) only adds error
-            trusted = v < tol * tol and d2 > SIGNIFICANT
-    aux[L.A_HI_OK] = 1.0 if trusted else 0.0
+            level = 1.0
+        elif old > 0.5 and prov and v < 4.0 * lt * lt:
+            level = 0.6  # kept provisionally (also a strict trust that lost its precision)
+        elif prov:
+            # provisional: the raw field's heading error (the offset across up over the
+            # horizontal field) is many times what the corrected field's is
+            bu = m3.dot(b, up)
+            raw2 = (m3.dot(b, b) - bu * bu) / max(h2, 1e-300)
+            if v < lt * lt and raw2 > RAW_K * RAW_K * v:
+                level = 0.6
+        trusted = level > 0.5
+    aux[L.A_HI_OK] = level if trusted else 0.0
     for i in range(3):
         aux[L.A_HI_B + i] = b[i] * sc if trusted else 0.0
         aux[L.A_HI_B_VAR + i] = Sb[4 * i] * sc * sc if trusted else 0.0

@@ -115,6 +115,8 @@ AUX: tuple[tuple[str, int], ...] = (
     ("hi_sol_s2", 1),  # the fit's residual variance
     ("hi_sol_d2", 1),  # the offset's squared Mahalanobis distance from zero
     ("hi_sol_age", 1),  # seconds of field since it was solved; negative: never solved
+    # seconds of field since the fit's averaged residual (hi_z) was last beyond ROBUST_K^2
+    ("hi_quiet_t", 1),
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------
