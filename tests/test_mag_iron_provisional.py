@@ -56,3 +56,35 @@ def test_a_magnet_attached_to_a_calibrated_sensor_gets_no_offset(broad_dir, tria
     on = run_filter(log, FilterConfig())
     assert not on.flag("mag_iron").any()
     np.testing.assert_array_equal(on.q_wb, run_filter(log, FilterConfig(mag_iron_tau=0.0)).q_wb)
+
+
+@pytest.mark.parametrize("name", ["consumer-200hz", "robot-100hz-tesla"])
+def test_the_fits_stated_uncertainty_is_not_overconfident(name):
+    """The provisional trust reads the fit's covariance: over independent logs (seeds) the
+    offset's error normalised by it, e^T S^-1 e (3 dof), must not average above the chi-square
+    bound. These sensors' soft iron (4 and 10 %) makes the residuals direction-dependent,
+    the case CORR_TIME is sized for."""
+    from scipy.stats import chi2
+
+    from esekf.kernel import layout as L
+    from esekf.kernel.hardiron import iron_feed, iron_solution
+    from esekf.simulate import MAG_UNITS
+
+    p = FilterConfig().to_params()
+    seeds = range(8)
+    nees = []
+    for seed in seeds:
+        sim = simulate_sensor(name, 60.0, seed)
+        log, c = sim.log, sim.config
+        true = np.asarray(c.mag_hard_iron_ut) * MAG_UNITS[c.mag_unit]
+        aux = np.zeros(L.N_AUX)
+        t = (log.t_ns - log.t_ns[0]) * 1e-9
+        for i in np.flatnonzero(log.mag_new):
+            iron_feed(aux, p, tuple(log.mag_b[i]), t[i] - t[i - 1] if i else 0.0)
+        ok, b, _, Sb, _, _ = iron_solution(aux)
+        assert ok
+        s = aux[L.A_HI_SCALE]
+        e = np.asarray(b) * s - true
+        nees.append(float(e @ np.linalg.solve(np.reshape(Sb, (3, 3)) * s * s, e)))
+    n = len(nees)
+    assert np.mean(nees) < chi2.ppf(0.995, 3 * n) / n, nees
