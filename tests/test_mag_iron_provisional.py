@@ -43,13 +43,15 @@ def test_the_robots_offset_is_applied_while_it_still_converges():
     assert _heading_rms(on, log, t, late) < 0.5 * _heading_rms(raw, log, t, late)
 
 
-@pytest.mark.parametrize("trial", ["32", "33", "35", "36"])
-def test_a_magnet_attached_to_a_calibrated_sensor_gets_no_offset(broad_dir, trial):
-    """BROAD's attached-magnet trials: a calibrated magnetometer, then for a minute a magnet
-    fixed to the body, whose field also distorts the Earth's (the fitted sphere's radius is
-    a third of the field's). Its samples leave the fit's sphere when it is attached and
-    again and again while it is on: the fit never stays on them for QUIET_TIME, so no offset
-    is applied and the run is the one without the fit."""
+@pytest.mark.parametrize("trial", ["10", "11", "14", "15", "32", "33", "35", "36"])
+def test_a_calibrated_sensor_gets_no_provisional_offset(broad_dir, trial):
+    """BROAD's calibrated magnetometer where a provisional trust would be wrong.
+    Slow translations (10, 11, 14, 15): the body hardly turns, so the sphere through the
+    few directions seen is small, its centre 5-13 radii away (LARGE_MAX). Attached magnets
+    (32-36): for a minute a magnet fixed to the body, whose field also distorts the Earth's
+    (the fitted sphere's radius is a third of the field's); its samples leave the fit's
+    sphere when it is attached and again and again while it is on, so the fit never stays
+    on them for QUIET_TIME. No offset is applied: the run is the one without the fit."""
     from esekf.readers import read_log
 
     log = read_log(next(broad_dir.glob(f"{trial}_*.mat")))

@@ -74,6 +74,10 @@ SIGNIFICANT = 25.0
 PROVISIONAL_TOL = 3.5
 RAW_K = 4.0
 QUIET_TIME = 10.0  # s
+# beyond this many radii the "offset" is a small sphere fitted through a patch of directions
+# (a body that hardly turns: BROAD's slow translations), not a hard iron (real ones reach
+# about twice the field); such a fit is applied only by the strict tolerance
+LARGE_MAX = 3.0
 
 
 @kernel
@@ -222,7 +226,11 @@ def iron_correct(aux, p, mag, up):
         tol = p[L.P_MAG_IRON_TOL]
         old = aux[L.A_HI_OK]
         lt = PROVISIONAL_TOL * tol
-        prov = d2 > SIGNIFICANT and aux[L.A_HI_QUIET_T] >= QUIET_TIME
+        prov = (
+            d2 > SIGNIFICANT
+            and aux[L.A_HI_QUIET_T] >= QUIET_TIME
+            and m3.dot(b, b) < LARGE_MAX * LARGE_MAX * r2
+        )
         if aux[L.A_HI_REJ_T] > 0.0:
             # an episode left out of the fit: this sample's field is not the one the fit
             # describes, so its horizontal part says nothing about the offset's trust
