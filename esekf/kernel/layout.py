@@ -119,6 +119,8 @@ AUX: tuple[tuple[str, int], ...] = (
     # (esekf.kernel.predict._missed_time); 0 before the first step
     ("dt_nom", 1),
     ("dt_missed", 1),  # the time no sample covered in the last step (s; dropped samples, a gap)
+    # seconds of field since the fit's averaged residual (hi_z) was last beyond ROBUST_K^2
+    ("hi_quiet_t", 1),
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------
