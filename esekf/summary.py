@@ -150,6 +150,16 @@ def summarize(log: ImuLog, results: Results, scores: Scores | None = None) -> Ru
     )
 
 
+def _per_axis(
+    v: tuple[float, float, float], sg: tuple[float, float, float], scale: float = 1.0,
+    fv: str = "+.3g", fs: str = ".2g",
+) -> str:
+    """'x v ± s, y v ± s, z v ± s', each times scale."""
+    return ", ".join(
+        f"{a} {scale * x:{fv}} ± {scale * e:{fs}}" for a, x, e in zip("xyz", v, sg, strict=True)
+    )
+
+
 def _triple(v: np.ndarray | None) -> tuple[float, float, float] | None:
     return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
 
@@ -183,29 +193,20 @@ def format_summary(log: ImuLog, results: Results, summary: RunSummary, outputs: 
     elif summary.mag_iron and summary.mag_offset is not None and summary.mag_offset_sigma is not None:
         lines.append(
             "mag iron   "
-            + ", ".join(
-                f"{a} {v:+.3g} ± {sg:.2g}"
-                for a, v, sg in zip("xyz", summary.mag_offset, summary.mag_offset_sigma, strict=True)
-            )
+            + _per_axis(summary.mag_offset, summary.mag_offset_sigma)
             + " (last applied, 1 sigma; the magnetometer's unit), "
             + f"applied from {summary.mag_iron_since_s:.1f} s"
         )
     elif summary.mag_offset is not None and summary.mag_offset_sigma is not None:
         lines.append(
             "mag offset "
-            + ", ".join(
-                f"{a} {v:+.3g} ± {sg:.2g}"
-                for a, v, sg in zip("xyz", summary.mag_offset, summary.mag_offset_sigma, strict=True)
-            )
+            + _per_axis(summary.mag_offset, summary.mag_offset_sigma)
             + " (final, 1 sigma; the magnetometer's unit)"
         )
     if summary.gyr_scale is not None and summary.gyr_scale_sigma is not None:
         lines.append(
             "gyr scale  "
-            + ", ".join(
-                f"{a} {100 * v:+.3f} ± {100 * sg:.3f}"
-                for a, v, sg in zip("xyz", summary.gyr_scale, summary.gyr_scale_sigma, strict=True)
-            )
+            + _per_axis(summary.gyr_scale, summary.gyr_scale_sigma, 100.0, "+.3f", ".3f")
             + " % (final scale-factor error, 1 sigma)"
         )
     lines += [aid_line(a) for a in summary.aids]

@@ -19,8 +19,9 @@ __all__ = ["atomic_output", "atomic_outputs", "clashing_output", "same_file"]
 
 def _temp_for(path: Path) -> Path:
     # Hidden, unique, and with the destination's suffix: writers that pick the format from
-    # the name (matplotlib, Rerun) still see ".png" / ".rrd".
-    return path.with_name(f".{path.name}.{os.urandom(4).hex()}.tmp{path.suffix}")  # not secrets: its import (hmac, OpenSSL) is start-up time
+    # the name (matplotlib, Rerun) still see ".png" / ".rrd". os.urandom, not secrets: that
+    # module's import (hmac, OpenSSL) is start-up time.
+    return path.with_name(f".{path.name}.{os.urandom(4).hex()}.tmp{path.suffix}")
 
 
 def _remove(path: Path) -> None:
