@@ -23,8 +23,8 @@ from esekf.kernel.rot import compose_body, qexp, r_wb, rotmat_h, rotmat_j
 from esekf.kernel.state import EYE3, VAR_MAX_BIAS, VAR_MAX_THETA, ZERO33, gyr_scale, state_q
 
 GAP_RATE = 1.0  # rad/s, rate uncertainty assumed while no gyro data arrive (gaps)
-# A step longer than this many nominal periods lost samples: the rate held over the missing
-# time is a guess, uncertain by GAP_RATE, as over a gap
+# A step longer than this many nominal periods lost samples: the rate over the missing time
+# is a guess (the mean of the step's two samples), uncertain by about GAP_RATE as over a gap
 GAP_STEP = 1.5
 DT_NOM_GAIN = 0.01  # weight of each step in the running nominal period
 
@@ -96,6 +96,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         flags |= L.F_GYR_SAT
         noise_scale = 10.0  # a clipped rate is a lower bound: trust it far less
     if not (dt > 0.0) or not math.isfinite(dt):
+        aux[L.A_DT_MISSED] = 0.0
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
     aux[L.A_MAG_DT] += dt
     aux[L.A_CLOCK] += dt  # the aiding streams' gate timers run on it
