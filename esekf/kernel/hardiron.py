@@ -21,7 +21,9 @@ at the filter's attitude, so a wrong heading cannot corrupt it.
   only adds error. An offset that turns the raw field's heading by many times its own
   uncertainty is applied before that (provisionally, up to PROVISIONAL_TOL times
   mag_iron_tol), once the field has stayed on the fit's sphere for QUIET_TIME. Until
-  trusted, the raw field goes to the filter's usual norm and dip detector.
+  first trusted, the raw field goes to the filter's usual norm and dip detector; once an
+  offset has been applied, a lapse of the trust keeps the last applied offset (the raw
+  field is as biased as before), with the larger uncertainty as extra noise.
 - Robustness: a sample whose residual is beyond ROBUST_K times its predicted std (the fit's
   scatter and the parameters' uncertainty at that direction) enters with weight
   (ROBUST_K std / |residual|)^2; once the fit is trusted, an episode of such samples (a
@@ -205,7 +207,8 @@ def iron_feed(aux, p, mag, dt):
 def iron_correct(aux, p, mag, up):
     """The field to use: (state, m, extra_var). state 1: the raw field; 2: corrected, m - b,
     with extra_var the squared uncertainty of b across up relative to the horizontal field
-    (rad^2 of heading). up: the body's up axis (unit, body frame)."""
+    (rad^2 of heading); 3: the trust has lapsed since an offset was applied, m less that
+    offset. up: the body's up axis (unit, body frame)."""
     if aux[L.A_HI_N] < MIN_SAMPLES:
         return 1, mag, 0.0
     ok, b, c, Sb, _, d2 = iron_solution(aux)
@@ -252,9 +255,17 @@ def iron_correct(aux, p, mag, up):
                 level = 0.6
         trusted = level > 0.5
     aux[L.A_HI_OK] = level if trusted else 0.0
-    for i in range(3):
-        aux[L.A_HI_B + i] = b[i] * sc if trusted else 0.0
-        aux[L.A_HI_B_VAR + i] = Sb[4 * i] * sc * sc if trusted else 0.0
     if trusted:
+        aux[L.A_HI_LAST_V] = max(v, 1e-300)
+        for i in range(3):
+            aux[L.A_HI_B + i] = b[i] * sc
+            aux[L.A_HI_B_VAR + i] = Sb[4 * i] * sc * sc
         return 2, (mag[0] - b[0] * sc, mag[1] - b[1] * sc, mag[2] - b[2] * sc), v
+    if aux[L.A_HI_LAST_V] > 0.0:
+        # A hard iron is fixed to the board: once the motion has shown it, a fit whose
+        # precision has lapsed (a disturbance in its moments, a horizontal field that
+        # shrank) still leaves the raw field biased by it. The last applied offset stays,
+        # with the larger of its uncertainty then and the fit's now as the field's extra noise.
+        bl = (aux[L.A_HI_B], aux[L.A_HI_B + 1], aux[L.A_HI_B + 2])
+        return 3, (mag[0] - bl[0], mag[1] - bl[1], mag[2] - bl[2]), max(v, aux[L.A_HI_LAST_V])
     return 1, mag, 0.0

@@ -121,6 +121,9 @@ AUX: tuple[tuple[str, int], ...] = (
     ("dt_missed", 1),  # the time no sample covered in the last step (s; dropped samples, a gap)
     # seconds of field since the fit's averaged residual (hi_z) was last beyond ROBUST_K^2
     ("hi_quiet_t", 1),
+    # the relative variance across up of the offset when it was last trusted
+    # (esekf.kernel.hardiron.iron_correct); 0 until an offset has been applied
+    ("hi_last_v", 1),
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

@@ -136,16 +136,17 @@ def _offset_observable(x, aux, p, dt_mag):
 @kernel
 def _iron(x, Pb, aux, p, mag, dt_mag):
     """The online hard-iron estimate (esekf.kernel.hardiron) fed with this raw sample and
-    applied: (field to use, its relative variance across up, flags, P). When the estimate
-    is first trusted the disturbance reference is rebuilt from the corrected field and the
-    heading is taken from it (see below)."""
+    applied: (field to use, its relative variance across up, flags, P). When an offset is
+    first applied the disturbance reference is rebuilt from the corrected field and the
+    heading is taken from it (see below); later the trust may lapse and return, but an
+    offset stays applied, so the heading and reference are not taken again."""
     iron_feed(aux, p, mag, dt_mag)
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
-    was = aux[L.A_HI_OK] > 0.5
+    first = not (aux[L.A_HI_LAST_V] > 0.0)
     state, mc, v = iron_correct(aux, p, mag, (R[6], R[7], R[8]))
     if state == 1:
         return mag, 0.0, 0, Pb
-    if not was:
+    if first:
         aux[L.A_MREF_N] = 0.0
         # the heading so far came from the biased field (or from the gyro since), which a
         # large offset turns by anything as the body turns: take it from the corrected field
