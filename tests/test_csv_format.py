@@ -57,3 +57,43 @@ def test_many_random_values():
 @given(st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=40))
 def test_any_floats(values):
     check(values)
+
+
+def test_decimal_exponent_boundaries():
+    """Around every power of ten and power of two in the compiled range, where the digit
+    count estimated from the binary exponent is one off, a few representable steps each way,
+    in all three notations (fixed, "0.000ddd", "d.ddde-XX")."""
+    anchors = np.concatenate([10.0 ** np.arange(-15, 17), 2.0 ** np.arange(-50, 54)])
+    steps = []
+    for a in anchors:
+        lo = hi = a
+        for _ in range(3):
+            lo, hi = np.nextafter(lo, 0), np.nextafter(hi, np.inf)
+            steps += [lo, hi]
+    values = np.concatenate([anchors, steps])
+    check(np.concatenate([values, -values]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(min_value=LOW, max_value=HIGH, exclude_max=True),
+            st.floats(allow_nan=True, allow_infinity=True, width=32),
+            st.integers(-(2**53), 2**53),
+            st.booleans(),
+        ),
+        min_size=1,
+        max_size=30,
+    )
+)
+def test_rows_against_format(rows):
+    """Whole rows (in-range floats of either sign, float32-rounded values, integers) against
+    ``format(v, ".17g")`` cell by cell: an implementation of %.17g apart from the one the
+    other tests compare with."""
+    table = np.array([[v if neg else -v, w, float(i)] for v, w, i, neg in rows], dtype=np.float64)
+    ints = np.array([False, False, True])
+    expected = "".join(
+        f"{format(a, '.17g')},{format(b, '.17g')},{int(c)}\n" for a, b, c in table.tolist()
+    ).encode("ascii")
+    assert bytes(format_rows(table, ints)) == expected

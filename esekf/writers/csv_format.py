@@ -28,9 +28,13 @@ _MAX = np.uint64(2**64 - 1)
 _TEN = np.uint64(10)
 _E16 = np.uint64(10**16)
 _E17 = np.uint64(10**17)
+_E8 = np.uint64(10**8)
+_HUNDRED = np.uint64(100)
 # 5**q, q = 0..32, as (high, low) 64-bit halves
 _POW5_HI = np.array([(5**q) >> 64 for q in range(33)], dtype=np.uint64)
 _POW5_LO = np.array([(5**q) & (2**64 - 1) for q in range(33)], dtype=np.uint64)
+# "00", "01", ..., "99"
+_PAIRS = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8)
 _NAN = np.frombuffer(b"nan", dtype=np.uint8)
 _INF = np.frombuffer(b"inf", dtype=np.uint8)
 
@@ -98,74 +102,72 @@ def _put_uint(out, at, v, digits):
 
 
 @kernel
-def _put_g17(out, at, x, u, digits):
-    """%.17g of x (its bits u), a float with 1e-15 <= |x| < 1e16; returns the new position."""
+def _put_pairs(digits, at, v):
+    """The 8 decimal digits of v (below 10**8, leading zeros kept) into digits[at:at + 8],
+    two at a time."""
+    for j in range(6, -2, -2):
+        p = np.int64(v % _HUNDRED) * 2
+        v //= _HUNDRED
+        digits[at + j] = _PAIRS[p]
+        digits[at + j + 1] = _PAIRS[p + 1]
+
+
+@kernel
+def _put_g17(out, at, u):
+    """%.17g of the float with bits u, 1e-15 <= |x| < 1e16; returns the new position."""
     if u >> np.uint64(63):
         out[at] = 45  # "-"
         at += 1
     m = (u & ((_ONE << np.uint64(52)) - _ONE)) | (_ONE << np.uint64(52))
     e = np.int64((u >> np.uint64(52)) & np.uint64(0x7FF)) - 1075
-    k = np.int64(np.floor(np.log10(abs(x))))
-    f, verdict = _ZERO, -1
-    for _ in range(4):  # log10 may be one off next to a power of ten
-        q = 16 - k
-        if q < 0:
-            q = 0
-        if q > 32:
-            q = 32
-        f, verdict = _scaled(m, e, q)
-        if f >= _E17:
-            k += 1
-        elif f < _E16:
-            k -= 1
-        else:
-            break
+    # |x| lies in [2**b, 2**(b + 1)) for b = e + 52, so its decimal exponent is
+    # k = floor(b log10(2)) or k + 1: 78913 / 2**18 is log10(2) closely enough for |b| < 1650.
+    k = ((e + 52) * 78913) >> 18
+    f, verdict = _scaled(m, e, 16 - k)
+    if f >= _E17:
+        k += 1
+        f, verdict = _scaled(m, e, 16 - k)
     if verdict > 0 or (verdict == 0 and (f & _ONE)):
         f += _ONE
         if f == _E17:
             f = _E16
             k += 1
-    for i in range(16, -1, -1):
-        digits[i] = np.uint8(48 + np.int64(f % _TEN))
-        f //= _TEN
-    last = 16
-    while digits[last] == 48:
-        last -= 1
-    if k >= 0:  # fixed, k + 1 digits before the point (k <= 15)
-        for i in range(k + 1):
-            out[at + i] = digits[i]
-        at += k + 1
-        if last > k:
-            out[at] = 46  # "."
-            at += 1
-            for i in range(k + 1, last + 1):
-                out[at] = digits[i]
-                at += 1
-    elif k >= -4:
+    # The 17 digits go straight to where they belong, after any "0.000" the notation puts
+    # before them; fixed notation then moves the integer digits one place left to make room
+    # for the point, and the trailing zeros are cut.
+    if k >= -4 and k < 0:
         out[at] = 48
         out[at + 1] = 46
-        at += 2
-        for _ in range(-k - 1):
-            out[at] = 48
-            at += 1
-        for i in range(last + 1):
-            out[at] = digits[i]
-            at += 1
-    else:  # k in -15..-5: "d.ddde-XX"
-        out[at] = digits[0]
-        at += 1
-        if last > 0:
-            out[at] = 46
-            at += 1
-            for i in range(1, last + 1):
-                out[at] = digits[i]
-                at += 1
-        out[at] = 101  # "e"
-        out[at + 1] = 45
-        out[at + 2] = 48 + (-k) // 10
-        out[at + 3] = 48 + (-k) % 10
-        at += 4
-    return at
+        for i in range(-k - 1):
+            out[at + 2 + i] = 48
+        first = at + 1 - k
+    else:
+        first = at + 1
+    hi = f // _E8
+    lead = hi // _E8
+    out[first] = np.uint8(48 + np.int64(lead))
+    _put_pairs(out, first + 1, hi - lead * _E8)
+    _put_pairs(out, first + 9, f - hi * _E8)
+    end = first + 17
+    while out[end - 1] == 48:
+        end -= 1
+    if k < -4:  # "d.ddde-XX", k in -15..-5
+        out[at] = out[first]
+        out[first] = 46  # "."
+        if end == first + 1:
+            end = first  # a single digit: no point
+        out[end] = 101  # "e"
+        out[end + 1] = 45
+        out[end + 2] = 48 + (-k) // 10
+        out[end + 3] = 48 + (-k) % 10
+        return end + 4
+    if k >= 0:  # fixed, k + 1 digits before the point (k <= 15)
+        for i in range(k + 1):
+            out[at + i] = out[first + i]
+        if end <= first + k + 1:
+            return at + k + 1  # an integer: no point
+        out[first + k] = 46
+    return end
 
 
 @compiled(_nrt=False, nogil=True)
@@ -212,7 +214,7 @@ def _format(block, bits, is_int, fast, extra, extra_at, out):
                         out[at + b] = _INF[b]
                     at += 3
             else:
-                at = _put_g17(out, at, x, bits[i, col], digits)
+                at = _put_g17(out, at, bits[i, col])
             out[at] = 44 if col < c - 1 else 10  # "," or "\n"
             at += 1
     return at
