@@ -25,6 +25,7 @@ __all__ = [
     "find_bad_stamps",
     "guess_mag_unit",
     "gyro_tilt_residual",
+    "gyro_tilt_residuals",
     "row_norms",
 ]
 
@@ -130,7 +131,19 @@ def _rotate(v: np.ndarray, phi: np.ndarray) -> np.ndarray:
     th = np.linalg.norm(phi, axis=1, keepdims=True)
     k = phi / np.maximum(th, 1e-12)
     c, s = np.cos(th), np.sin(th)
-    return v * c + np.cross(k, v) * s + k * np.sum(k * v, axis=1, keepdims=True) * (1.0 - c)
+    return v * c + _cross(k, v) * s + k * np.sum(k * v, axis=1, keepdims=True) * (1.0 - c)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b of (n, 3) arrays: np.cross's products and differences, without its
+    axis handling."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out = np.empty(a.shape)
+    np.subtract(a1 * b2, a2 * b1, out=out[:, 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[:, 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[:, 2])
+    return out
 
 
 def gyro_tilt_residual(
@@ -143,25 +156,38 @@ def gyro_tilt_residual(
     direction predicts its last one; the residual is small only if the gyro's unit is
     right. None when too few windows tilt enough to tell.
     """
+    return gyro_tilt_residuals(gyr, acc, t_ns, (scale,), window)[0]
+
+
+def gyro_tilt_residuals(
+    gyr: np.ndarray, acc: np.ndarray, t_ns: np.ndarray, scales: tuple[float, ...], window: int = 20
+) -> tuple[float | None, ...]:
+    """:func:`gyro_tilt_residual` for each of scales, integrated side by side (the windows of
+    every scale stacked in one array, so each step is one set of array operations)."""
     n = gyr.shape[0]
     m = n // window
     if m < 10:
-        return None
+        return (None,) * len(scales)
     dt = np.diff(t_ns, append=t_ns[-1] + (t_ns[-1] - t_ns[-2])) * 1e-9
     na = row_norms(acc)
     calm = (np.abs(na - G0) < 0.05 * G0)[: m * window].reshape(m, window).all(axis=1)
     first = np.arange(m) * window
     u0 = acc[first] / na[first, None]
     u1 = acc[first + window - 1] / na[first + window - 1, None]
-    v = u0.copy()
+    k = len(scales)
+    minus_scale = np.repeat(-np.asarray(scales, dtype=np.float64), m)[:, None]
+    v = np.tile(u0, (k, 1))
     for j in range(window - 1):
         idx = first + j
-        v = _rotate(v, -scale * gyr[idx] * dt[idx, None])
+        v = _rotate(v, minus_scale * np.tile(gyr[idx], (k, 1)) * np.tile(dt[idx, None], (k, 1)))
     moved = np.arccos(np.clip(np.sum(u0 * u1, axis=1), -1.0, 1.0))
     sel = calm & (moved > np.radians(2.0))
     if np.count_nonzero(sel) < 5:
-        return None
-    return float(np.median(np.arccos(np.clip(np.sum(v[sel] * u1[sel], axis=1), -1.0, 1.0))))
+        return (None,) * len(scales)
+    return tuple(
+        float(np.median(np.arccos(np.clip(np.sum(v[i * m : (i + 1) * m][sel] * u1[sel], axis=1), -1.0, 1.0))))
+        for i in range(k)
+    )
 
 
 def check_units(gyr, acc, mag, mag_new, t_ns, **where) -> None:
@@ -187,8 +213,7 @@ def check_units(gyr, acc, mag, mag_new, t_ns, **where) -> None:
             "looks like deg/s, expected rad/s", **where,
         )
     if gyr_max > 1.0:
-        as_rad = gyro_tilt_residual(gyr, acc, t_ns, 1.0)
-        as_deg = gyro_tilt_residual(gyr, acc, t_ns, np.pi / 180.0)
+        as_rad, as_deg = gyro_tilt_residuals(gyr, acc, t_ns, (1.0, np.pi / 180.0))
         if as_rad is not None and as_deg is not None and as_rad > max(3.0 * as_deg, np.radians(10.0)):
             raise LogError(
                 "the gyro does not match how the accelerometer sees gravity turn unless it is "
