@@ -44,7 +44,9 @@ examples:
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with command (a name in :data:`esekf.commands.COMMANDS`), the
+    other subcommands are listed without their options, which a run of that one never reads."""
     parser = argparse.ArgumentParser(
         prog="esekf",
         description=DESCRIPTION,
@@ -62,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
             epilog=getattr(mod, "EPILOG", None),
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        mod.add_arguments(p)
+        if command is None or name == command:
+            mod.add_arguments(p)
         p.set_defaults(_run=mod.run, _subparser=p)
     return parser
 
@@ -73,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     from esekf.errors import LogError
 
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     try:
         args, extra = parser.parse_known_args(argv)
         if extra:

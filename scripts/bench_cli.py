@@ -5,8 +5,9 @@ cache and Python's bytecode cache are filled: what a user sees from the second r
 ``--runs`` times; medians are reported, wall-clock and CPU (user + system, all threads).
 
 1. Commands end to end: the bare interpreter, ``esekf --help``, ``esekf replay LOG --rerun
-   none --out x.csv -q`` (issue 12's warm target) and ``esekf replay LOG --rerun save`` (the
-   replay speed against the log's duration).
+   none --out x.csv`` (issue 12's warm target; its summary printed), the same with ``-q``
+   (nothing printed, so nothing scored) and ``esekf replay LOG --rerun save`` (the replay
+   speed against the log's duration).
 2. The same ``--rerun none --out x.csv`` replay split into its phases, in the order the
    command runs them: interpreter start, the package and the command line, numpy, numba,
    the kernel's declarations, numba's once-per-process set-up, loading the compiled
@@ -97,7 +98,7 @@ def timed(cmd: list[str], cwd: Path, runs: int) -> tuple[list[float], list[float
 
 def against(tree: Path, log_path: Path, cwd: Path, runs: int) -> dict[str, tuple[list[float], list[float]]]:
     """The warm replay from this checkout and from tree, interleaved: name -> (walls, CPUs)."""
-    cmd = [*CLI_ANY, "replay", str(log_path), "--rerun", "none", "--out", "x.csv", "-q"]
+    cmd = [*CLI_ANY, "replay", str(log_path), "--rerun", "none", "--out", "x.csv"]
     sides = {"this checkout": _env(ROOT), str(tree): _env(tree)}
     out: dict[str, tuple[list[float], list[float]]] = {name: ([], []) for name in sides}
     for k in range(runs + 1):
@@ -111,17 +112,21 @@ def against(tree: Path, log_path: Path, cwd: Path, runs: int) -> dict[str, tuple
 
 # -- the phases, in a fresh interpreter (this script with --child) ----------------------------
 def _child_replay(log_path: str, out_dir: str) -> None:
-    """`esekf replay LOG --rerun none --out x.csv -q`, phase by phase; prints JSON marks."""
+    """`esekf replay LOG --rerun none --out x.csv`, phase by phase; prints JSON marks."""
     marks: list[tuple[str, float, float]] = [("start", time.monotonic(), time.process_time())]
 
     def mark(name: str) -> None:
         marks.append((name, time.monotonic(), time.process_time()))
 
     out = Path(out_dir) / "x.csv"
-    argv = ["replay", log_path, "--rerun", "none", "--out", str(out), "-q"]
+    argv = ["replay", log_path, "--rerun", "none", "--out", str(out)]
     from esekf.cli import build_parser
 
-    args = build_parser().parse_args(argv)
+    try:
+        parser = build_parser(argv[0])  # as esekf.cli.main builds it
+    except TypeError:  # a checkout from before that
+        parser = build_parser()
+    args = parser.parse_args(argv)
     args._argv = argv
     mark("import esekf, parse the command line")
     import numpy  # noqa: F401
@@ -328,7 +333,9 @@ def main() -> None:
             ("python -c pass", [sys.executable, "-c", "pass"]),
             ("esekf --help", [*CLI, "--help"]),
             ("replay --rerun none --out x.csv", [*CLI, "replay", str(log_path), "--rerun", "none",
-                                                 "--out", "x.csv", "-q"]),
+                                                 "--out", "x.csv"]),
+            ("  the same with -q", [*CLI, "replay", str(log_path), "--rerun", "none", "--out", "x.csv",
+                                    "-q"]),
             ("replay --rerun save (.rrd)", [*CLI, "replay", str(log_path), "--rerun", "save",
                                             "bench.rrd", "-q"]),
         ]  # fmt: skip

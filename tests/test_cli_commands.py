@@ -206,3 +206,24 @@ def test_rerun_option_gives_back_a_swallowed_log(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "small.rrd").is_file() and f"rerun {tmp_path / 'small.rrd'}" in out
     rc, _, err = _run(capsys, ["replay", "--rerun", "save", "out.rrd", path, "extra.csv"])
     assert rc == 2 and "unexpected" in err
+
+
+def test_a_run_builds_only_its_own_subcommand_with_the_same_meaning(capsys):
+    """main() gives each subcommand's options only to that one; its help and its parsed
+    arguments are those of the whole command line."""
+    from esekf.cli import build_parser
+    from esekf.commands import COMMANDS
+
+    for name in COMMANDS:
+        helps = []
+        for parser in (build_parser(), build_parser(name)):
+            with pytest.raises(SystemExit):
+                parser.parse_args([name, "--help"])
+            helps.append(capsys.readouterr().out)
+        assert helps[0] == helps[1] and f"usage: esekf {name}" in helps[0]
+    argv = ["replay", "x.mcap", "--rerun", "none", "--out", "a.csv", "--out", "b.mcap", "-q", "--smooth"]
+    whole, own = (vars(p.parse_args(argv)) for p in (build_parser(), build_parser("replay")))
+    assert {k: v for k, v in whole.items() if k != "_subparser"} == {
+        k: v for k, v in own.items() if k != "_subparser"
+    }
+    assert whole["out"] == ["a.csv", "b.mcap"] and whole["smooth"]

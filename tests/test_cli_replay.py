@@ -301,3 +301,18 @@ def test_csv_log_with_config_file_and_no_truth(tmp_path):
     np.testing.assert_array_equal(cols["flags"], res.flags)
     np.testing.assert_array_equal(cols["qz"], res.q_wb[:, 3])
     assert re.search(r"samples    1500 over 14\.99 s at 100\.00 Hz, magnetometer 1500", proc.stdout)
+
+
+def test_quiet_replay_without_rerun_does_no_scoring(sample_run, tmp_path, monkeypatch):
+    """-q with --rerun none prints nothing and records nothing, so nothing is scored; the CSV
+    is byte for byte the one of the full run."""
+    import esekf.summary
+    from esekf.cli import main
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a quiet run without a recording scored the run")
+
+    monkeypatch.setattr(esekf.summary, "evaluate_run", refuse)
+    monkeypatch.setattr(esekf.summary, "summarize", refuse)
+    assert main(["replay", str(SAMPLE), "--rerun", "none", "--out", str(tmp_path / "q.csv"), "-q"]) == 0
+    assert (tmp_path / "q.csv").read_bytes() == (sample_run[0] / "est.csv").read_bytes()

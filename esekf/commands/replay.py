@@ -212,8 +212,8 @@ def run(args: argparse.Namespace) -> int:
         # aids= only when there are some: a kernel without aiding takes runs without them
         with Progress("filter", enabled=not args.quiet) as bar:
             results = run_filter(log, config, progress=bar, aids=aids)
-    scores = evaluate_run(log, results)
-    summary = summarize(log, results, scores)
+    # the scores feed only the printed summary and the recording's provenance
+    summary = None if args.quiet and mode == "none" else summarize(log, results, evaluate_run(log, results))
     toml = config.to_toml(header) + aid_toml
 
     written: list[str] = []
