@@ -51,7 +51,7 @@ def _stages(mode, dt, gyr, acc, mag, p, x, P, aux, rec, q_out):
         if aux[L.A_INIT] < 0.5:
             initialize(x, P, aux, p, g, a, m, True)
             continue
-        f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, g, dt[i])
+        f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux, False), aux, p, g, dt[i])  # the plain filter
         if mode >= 1 and f & (L.F_GYR_BAD | L.F_DT_BAD) == 0:
             f, Pb = rest_blocks(x, Pb, aux, rec, p, g, a, dt[i])
         if mode >= 2:

@@ -186,12 +186,12 @@ def _blocks(P):
     z = (0.0,) * 9
     if P.shape[0] == 6:
         return (tuple(P[:3, :3].ravel()), tuple(P[:3, 3:].ravel()), tuple(P[3:, 3:].ravel()), z, z, z,
-                z, z, z, z)  # fmt: skip
-    return (*(tuple(P[a : a + 3, b : b + 3].ravel()) for a, b in BLOCKS9), z, z, z, z)
+                z, z, z, z, True)  # fmt: skip
+    return (*(tuple(P[a : a + 3, b : b + 3].ravel()) for a, b in BLOCKS9), z, z, z, z, True)
 
 
 def _full9(Pb) -> np.ndarray:
-    assert not np.any(Pb[6:]), "the scale's blocks must stay zero without its states"
+    assert not np.any(Pb[6:10]), "the scale's blocks must stay zero without its states"
     P = np.zeros((9, 9))
     for blk, (a, b) in zip(Pb[:6], BLOCKS9, strict=True):
         P[a : a + 3, b : b + 3] = _mat(blk)

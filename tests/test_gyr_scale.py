@@ -114,7 +114,7 @@ def test_transition_scale_and_bias_columns_match_finite_differences(error, conve
     v = 1e-4
     aux[L.A_P_KK : L.A_P_KK + 9] = (v * np.eye(3)).ravel()
     P = np.zeros((6, 6))
-    _, Pb, _, B, _ = predict_blocks(x, cov.load(P, aux), aux, p, _t(gyr), dt)
+    _, Pb, _, B, _ = predict_blocks(x, cov.load(P, aux, True), aux, p, _t(gyr), dt)
     Ck = np.reshape(Pb[6], (3, 3)) / v
     q_hat = step_q(b, s)
     h = 1e-6
@@ -138,12 +138,12 @@ BLOCKS = ((0, 0), (0, 3), (3, 3), (0, 6), (3, 6), (6, 6), (0, 9), (3, 9), (9, 9)
 
 
 def _blocks(P: np.ndarray) -> tuple:
-    return tuple(_t(P[a : a + 3, b : b + 3]) for a, b in BLOCKS)
+    return (*(_t(P[a : a + 3, b : b + 3]) for a, b in BLOCKS), True)  # True: the general code
 
 
 def _dense(Pb) -> np.ndarray:
     P = np.zeros((12, 12))
-    for blk, (a, b) in zip(Pb, BLOCKS, strict=True):
+    for blk, (a, b) in zip(Pb[:10], BLOCKS, strict=True):
         P[a : a + 3, b : b + 3] = np.reshape(blk, (3, 3))
         P[b : b + 3, a : a + 3] = np.reshape(blk, (3, 3)).T
     return P

@@ -26,7 +26,7 @@ def test_predict_is_the_dense_product(seed, q_tt, q_tb, q_bb):
     Q = np.block([[q_tt * np.eye(3), q_tb * B], [q_tb * B.T, q_bb * np.eye(3)]])
     expect = F @ P @ F.T + Q
     aux = np.zeros(N_AUX)
-    Pb = cov.load(P, aux)
+    Pb = cov.load(P, aux, True)
     out = np.zeros((6, 6))
     cov.store(out, aux, cov.predict(Pb, _t(A), _t(B), q_tt, q_tb, q_bb, 1.0, False, cov.ZERO9, 0.0, False))
     np.testing.assert_allclose(out, expect, rtol=1e-12, atol=1e-14)
@@ -53,7 +53,7 @@ def test_predict_world_is_the_dense_product_and_predict_with_a_identity(seed, q_
         aux[A_P_BO : A_P_BO + 9] = P[3:6, 6:].ravel()
         aux[A_P_OO : A_P_OO + 9] = P[6:, 6:].ravel()
         aux[A_MO_INIT] = 1.0
-    Pb = cov.load(P[:6, :6].copy(), aux)
+    Pb = cov.load(P[:6, :6].copy(), aux, True)
     got = cov.predict_world(Pb, _t(B), q_tt, q_tb, q_bb, 1e-3, off, cov.ZERO9, 0.0, False)
     assert got == cov.predict(Pb, _t(I3), _t(B), q_tt, q_tb, q_bb, 1e-3, off, cov.ZERO9, 0.0, False)
     out = np.zeros((6, 6))
@@ -86,7 +86,7 @@ def test_predict_with_offset_states_is_the_dense_product(seed, q_tt, q_tb, q_bb,
     aux[A_P_OO : A_P_OO + 9] = P[6:, 6:].ravel()
     aux[A_MO_INIT] = 1.0
     out = np.zeros((6, 6))
-    Pb = cov.load(P[:6, :6].copy(), aux)
+    Pb = cov.load(P[:6, :6].copy(), aux, True)
     cov.store(out, aux, cov.predict(Pb, _t(A), _t(B), q_tt, q_tb, q_bb, q_oo, True, cov.ZERO9, 0.0, False))
     got = np.zeros((9, 9))
     got[:6, :6] = out
@@ -109,10 +109,10 @@ def test_reset_with_offset_states_is_the_dense_product(seed, sign):
     G = np.eye(9)
     G[:3, :3] = [[1.0, -hz, hy], [hz, 1.0, -hx], [-hy, hx, 1.0]]
     corners = ((0, 0), (0, 3), (3, 3), (0, 6), (3, 6), (6, 6))
-    Pb = tuple(_t(P[a : a + 3, b : b + 3]) for a, b in corners) + (cov.ZERO9,) * 4
+    Pb = (*(_t(P[a : a + 3, b : b + 3]) for a, b in corners), *(cov.ZERO9,) * 4, True)
     got = cov.reset(Pb, dx + (0.0,) * 3, sign)
     expect = G @ P @ G.T
-    assert not np.any(got[6:])  # the scale's blocks (zero without its states) stay zero
+    assert not np.any(got[6:10])  # the scale's blocks (zero without its states) stay zero
     for blk, (a, b) in zip(got[:6], corners, strict=True):
         want = expect[a : a + 3, b : b + 3]
         np.testing.assert_allclose(np.reshape(blk, (3, 3)), want, rtol=1e-12, atol=1e-14)

@@ -2,13 +2,15 @@
 do and gyro scale correction ds) on its 3x3 blocks.
 
 The covariance travels through a step as a tuple
-``Pb = (Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)`` of row-major 9-tuples (k for
-the scale), loaded once per step and stored once: the compiler keeps it in registers
+``Pb = (Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext)`` of row-major 9-tuples (k
+for the scale) and a flag, loaded once per step and stored once: the compiler keeps it in registers
 instead of reloading the numbers around every update. The first three come from the (6, 6)
 array P; the offset's three from the auxiliary state (layout A_P_TO, A_P_BO, A_P_OO), the
 scale's four likewise (L.A_P_TK, L.A_P_BK, L.A_P_KK, L.A_P_OK), all zero without those states
 (:func:`offset_on`, :func:`scale_on`), in which case every operation leaves them alone
-and does exactly the arithmetic of the 6-state filter. Every
+and does exactly the arithmetic of the 6-state filter. ``ext`` is False in a run that cannot
+carry those states (:func:`load`): then every test of them is False whatever aux holds,
+which the compiler, given the constant, folds away with their blocks and branches. Every
 operation leaves the diagonal blocks exactly symmetric (it computes their upper triangles
 and mirrors them, or symmetrises them), so P is symmetric by construction.
 
@@ -41,19 +43,44 @@ def _aux9(aux, at):
 
 
 @kernel
-def load(P, aux):
+def load(P, aux, ext):
+    """The blocks of P and of the extra states, and ext: whether this run may carry the extra
+    states (:func:`may_extend`, decided once per run); ext = False gives the plain 6-state
+    filter's constant zero blocks."""
     Ptt = (P[0, 0], P[0, 1], P[0, 2], P[1, 0], P[1, 1], P[1, 2], P[2, 0], P[2, 1], P[2, 2])
     Ptb = (P[0, 3], P[0, 4], P[0, 5], P[1, 3], P[1, 4], P[1, 5], P[2, 3], P[2, 4], P[2, 5])
     Pbb = (P[3, 3], P[3, 4], P[3, 5], P[4, 3], P[4, 4], P[4, 5], P[5, 3], P[5, 4], P[5, 5])
     # without the offset's (scale's) states their blocks are zero (store writes them only
     # when on): constants, which the compiler need not load or carry through the step
     Pto = Pbo = Poo = Ptk = Pbk = Pkk = Pok = ZERO9
-    if offset_on(aux):
+    if ext and offset_on(aux):
         Pto, Pbo, Poo = _aux9(aux, A_P_TO), _aux9(aux, A_P_BO), _aux9(aux, A_P_OO)
-    if scale_on(aux):
+    if ext and scale_on(aux):
         Ptk, Pbk, Pkk = _aux9(aux, L.A_P_TK), _aux9(aux, L.A_P_BK), _aux9(aux, L.A_P_KK)
         Pok = _aux9(aux, L.A_P_OK)
-    return (Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
+    return (Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext)
+
+
+@kernel
+def may_extend(p, aux):
+    """Whether a run from this state may carry the states beyond [dtheta, db]: configured
+    (mag_offset_sigma or gyr_scale_sigma > 0; only then are their flags ever set) or already
+    on. Decided once per run (esekf.kernel.loop), so that a run without them goes through
+    the plain filter's code."""
+    return (p[L.P_MAG_OFFSET_SIGMA] > 0.0 or p[L.P_GYR_SCALE_SIGMA] > 0.0 or aux[A_MO_INIT] > 0.5
+            or aux[L.A_GS_INIT] > 0.5)  # fmt: skip
+
+
+@kernel
+def offset_in(Pb, aux):
+    """:func:`offset_on` in a run that may carry the extra states (Pb's flag)."""
+    return Pb[10] and offset_on(aux)
+
+
+@kernel
+def scale_in(Pb, aux):
+    """:func:`scale_on` in a run that may carry the extra states (Pb's flag)."""
+    return Pb[10] and scale_on(aux)
 
 
 @kernel
@@ -65,9 +92,9 @@ def scale_on(aux):
 
 
 @kernel
-def extended(aux):
+def extended(Pb, aux):
     """True when any states beyond [dtheta, db] are on: updates then take the generic path."""
-    return aux[A_MO_INIT] > 0.5 or aux[L.A_GS_INIT] > 0.5
+    return Pb[10] and (aux[A_MO_INIT] > 0.5 or aux[L.A_GS_INIT] > 0.5)
 
 
 @kernel
@@ -82,7 +109,7 @@ def offset_on(aux):
 @kernel
 def store(P, aux, Pb):
     """Write the blocks back; the diagonal blocks symmetrised, so P is exactly symmetric."""
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
     Ptt = m3.sym(Ptt)
     Pbb = m3.sym(Pbb)
     for i in range(3):
@@ -91,13 +118,13 @@ def store(P, aux, Pb):
             P[3 + i, 3 + j] = Pbb[3 * i + j]
             P[i, 3 + j] = Ptb[3 * i + j]
             P[3 + j, i] = Ptb[3 * i + j]
-    if offset_on(aux):
+    if ext and offset_on(aux):
         Poo = m3.sym(Poo)
         for i in range(9):
             aux[A_P_TO + i] = Pto[i]
             aux[A_P_BO + i] = Pbo[i]
             aux[A_P_OO + i] = Poo[i]
-    if scale_on(aux):
+    if ext and scale_on(aux):
         Pkk = m3.sym(Pkk)
         for i in range(9):
             aux[L.A_P_TK + i] = Ptk[i]
@@ -118,7 +145,7 @@ def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
     """
     if sc:
         return _predict_scale(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
     Pbt = m3.t(Ptb)
     C = m3.axpy(1.0, m3.mul(B, Pbt), m3.mul(A, Ptt))  # A Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), m3.mul(A, Ptb))  # A Ptb + B Pbb
@@ -126,7 +153,7 @@ def predict(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
     if off:
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), m3.mul(A, Pto))  # A Pto + B Pbo
         Poo = m3.add_diag(Poo, q_oo)
-    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
+    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext)
 
 
 @kernel
@@ -134,7 +161,7 @@ def _predict_scale(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk):
     """:func:`predict` with the scale's states: the attitude's row of F P is
     [A Ptt + B Pbt + Ck Pkt, A Ptb + B Pbb + Ck Pkb, A Pto + B Pbo + Ck Pko,
     A Ptk + B Pbk + Ck Pkk], and F P F^T's attitude block that row times [A, B, 0, Ck]^T."""
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
     C = m3.axpy(1.0, m3.mul(B, m3.t(Ptb)), m3.mul(A, Ptt))
     D = m3.axpy(1.0, m3.mul(B, Pbb), m3.mul(A, Ptb))
     Ct = m3.axpy(1.0, m3.mul(Ck, m3.t(Ptk)), C)
@@ -146,7 +173,7 @@ def _predict_scale(Pb, A, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk):
         Pto = m3.axpy(1.0, m3.mul(Ck, m3.t(Pok)), m3.axpy(1.0, m3.mul(B, Pbo), m3.mul(A, Pto)))
         Poo = m3.add_diag(Poo, q_oo)
     return (Ntt, m3.axpy(q_tb, B, Dt), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Tk, Pbk,
-            m3.add_diag(Pkk, q_kk), Pok)  # fmt: skip
+            m3.add_diag(Pkk, q_kk), Pok, ext)  # fmt: skip
 
 
 @kernel
@@ -155,14 +182,14 @@ def predict_world(Pb, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk, sc):
     three products with A left out."""
     if sc:
         return _predict_scale(Pb, EYE9, B, q_tt, q_tb, q_bb, q_oo, off, Ck, q_kk)
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
     C = m3.axpy(1.0, m3.mul(B, m3.t(Ptb)), Ptt)  # Ptt + B Pbt
     D = m3.axpy(1.0, m3.mul(B, Pbb), Ptb)  # Ptb + B Pbb
     Ntt = m3.add_diag(m3.add_mul_t_sym(C, D, B), q_tt)  # C + D B^T, symmetric
     if off:
         Pto = m3.axpy(1.0, m3.mul(B, Pbo), Pto)  # Pto + B Pbo
         Poo = m3.add_diag(Poo, q_oo)
-    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
+    return (Ntt, m3.axpy(q_tb, B, D), m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext)
 
 
 @kernel
@@ -182,19 +209,19 @@ def add_axis_var(Pb, u, s2):
 @kernel
 def with_tt(Pb, Ptt):
     """Pb with its attitude block replaced."""
-    return (Ptt, Pb[1], Pb[2], Pb[3], Pb[4], Pb[5], Pb[6], Pb[7], Pb[8], Pb[9])
+    return (Ptt, Pb[1], Pb[2], Pb[3], Pb[4], Pb[5], Pb[6], Pb[7], Pb[8], Pb[9], Pb[10])
 
 
 @kernel
 def with_oo(Pb, Poo):
     """Pb with the offset's own block replaced (its prior)."""
-    return (Pb[0], Pb[1], Pb[2], Pb[3], Pb[4], Poo, Pb[6], Pb[7], Pb[8], Pb[9])
+    return (Pb[0], Pb[1], Pb[2], Pb[3], Pb[4], Poo, Pb[6], Pb[7], Pb[8], Pb[9], Pb[10])
 
 
 @kernel
 def _with_6(Pb, Ntt, Ntb, Nbb):
     """Pb with its [dtheta, db] blocks replaced (the updates without extra states)."""
-    return (Ntt, Ntb, Nbb, Pb[3], Pb[4], Pb[5], Pb[6], Pb[7], Pb[8], Pb[9])
+    return (Ntt, Ntb, Nbb, Pb[3], Pb[4], Pb[5], Pb[6], Pb[7], Pb[8], Pb[9], Pb[10])
 
 
 @kernel
@@ -358,12 +385,12 @@ def reset(Pb, dx, sign):
     hy = 0.5 * sign * dx[1]
     hz = 0.5 * sign * dx[2]
     G = (1.0, -hz, hy, hz, 1.0, -hx, -hy, hx, 1.0)
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
     if len(dx) > 6:
         Pto = m3.mul(G, Pto)
         Ptk = m3.mul(G, Ptk)
     W = m3.mul(G, Ptt)
-    return (m3.mul_t_sym1(W, G), m3.mul(G, Ptb), Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
+    return (m3.mul_t_sym1(W, G), m3.mul(G, Ptb), Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext)
 
 
 @kernel
@@ -389,7 +416,7 @@ def guard(Pb, var_max_theta, var_max_bias, off, var_offset, sc, var_scale):
     With the scale's states (sc) likewise: capped at and rebuilt with var_scale (its prior).
     Returns (changed, P).
     """
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
     st = (_guard_scale(Ptt[0], var_max_theta), _guard_scale(Ptt[4], var_max_theta),
           _guard_scale(Ptt[8], var_max_theta))
     sb = (_guard_scale(Pbb[0], var_max_bias), _guard_scale(Pbb[4], var_max_bias),
@@ -417,7 +444,7 @@ def guard(Pb, var_max_theta, var_max_bias, off, var_offset, sc, var_scale):
         Pbk = _scale_block(Pbk, sb, sk)
         Pok = _scale_block(Pok, so, sk)
         Pkk = _rebuilt_diagonal(_scale_block(Pkk, sk, sk), sk, var_scale)
-    return True, (Ntt, Ntb, Nbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok)
+    return True, (Ntt, Ntb, Nbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext)
 
 
 @kernel
@@ -473,7 +500,7 @@ def _project_cols(K, u, mode, c):
 def _ph(Pb, row):
     """P h^T for one row h = (t, b, o) of H (no measurement sees the scale: its part is
     zero), split by blocks: (P h^T)_t, _b, _o, _k."""
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, _, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, _, Pok, _ = Pb
     t, b, o = row
     mt = m3.v_axpy(1.0, m3.mv(Pto, o), m3.v_axpy(1.0, m3.mv(Ptb, b), m3.mv(Ptt, t)))
     mb = m3.v_axpy(1.0, m3.mv(Pbo, o), m3.v_axpy(1.0, m3.mv(Pbb, b), m3.mtv(Ptb, t)))
@@ -516,7 +543,7 @@ def full_update(Pb, M, y, S, Si, gain, ck=1.0):
     its estimate and covariance stay, its correlations with the corrected blocks follow the
     Joseph form, which is exact for that gain (Sola 2017 eq. (276)).
     """
-    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
     u, mode, ub, mode_b, cb = gain
     Mt = _cols(M[0][0], M[1][0], M[2][0])
     Mb = _cols(M[0][1], M[1][1], M[2][1])
@@ -544,5 +571,5 @@ def full_update(Pb, M, y, S, Si, gain, ck=1.0):
     db = m3.mv(Kb, y)
     do = m3.mv(Ko, y)
     dk = m3.mv(Kk, y)
-    P = (m3.sym(Ntt), Ntb, m3.sym(Nbb), Nto, Nbo, m3.sym(Noo), Ntk, Nbk, m3.sym(Nkk), Nok)
+    P = (m3.sym(Ntt), Ntb, m3.sym(Nbb), Nto, Nbo, m3.sym(Noo), Ntk, Nbk, m3.sym(Nkk), Nok, ext)
     return P, (dt[0], dt[1], dt[2], db[0], db[1], db[2], do[0], do[1], do[2], dk[0], dk[1], dk[2])

@@ -16,10 +16,13 @@ import numpy as np
 
 from esekf.kernel import layout as L
 from esekf.kernel.arrays import new_state, no_aids, time_steps
-from esekf.kernel.jit import entry
+from esekf.kernel.cov import may_extend
+from esekf.kernel.jit import entry, kernel
 from esekf.kernel.step import reported_q, step, step_recording
 
-__all__ = ["new_state", "no_aids", "run_log", "run_log_recording", "store_records", "time_steps"]
+__all__ = [
+    "new_state", "no_aids", "run_log", "run_log_general", "run_log_recording", "store_records", "time_steps",
+]  # fmt: skip
 
 
 @entry
@@ -41,7 +44,38 @@ def run_log(
     attitude (Hamilton q_wb, wxyz), aid_out[j] what the update made of it (layout AO_*);
     aid_par (S, N_AID_PARAMS) and aid_st (S, N_AID_STATE) each stream's parameters and
     state, carried from one call to the next like x, P and aux.
+
+    A run that cannot carry the states beyond [dtheta, db] (esekf.kernel.cov.may_extend)
+    goes through the plain filter's copy of the loop, the other through the general one;
+    both are compiled from the one source, and give the same numbers on a run without
+    those states (tests/test_kernel_plain.py).
     """
+    # two calls with a constant each: two copies of the loop, each compiled for its case
+    if may_extend(p, aux):
+        _run(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out,
+             cov_out, aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, True)  # fmt: skip
+    else:
+        _run(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out,
+             cov_out, aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, False)  # fmt: skip
+
+
+@entry
+def run_log_general(
+    dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
+    aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out,
+):  # fmt: skip
+    """:func:`run_log` always through the general loop, the one that may carry the extra
+    states: what the plain loop is tested against."""
+    _run(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
+         aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, True)  # fmt: skip
+
+
+@kernel
+def _run(
+    dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
+    aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, ext,
+):  # fmt: skip
+    """:func:`run_log`'s loop; ext: see :func:`esekf.kernel.step.step`."""
     n = dt.shape[0]
     have_mag = mag.shape[0] == n and p[L.P_USE_MAG] > 0.5
     store_cov = cov_out.shape[0] == n
@@ -57,10 +91,10 @@ def run_log(
         if have_mag:
             mag_i = (mag[i, 0], mag[i, 1], mag[i, 2])
             f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, mag_i, mag_new[i], dt[i],
-                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1)  # fmt: skip
+                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
         else:
             f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, (0.0, 0.0, 0.0), False, dt[i],
-                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1)  # fmt: skip
+                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
         j0 = j1
         q = reported_q(x, aux, p)
         for j in range(4):
@@ -127,7 +161,7 @@ def run_log_recording(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_ou
         while j1 < m and aid_idx[j1] <= i:
             j1 += 1
         f = step_recording(x, P, aux, rec, p, gyr_i, acc_i, mag_i, has, dt[i], x_prior[i], P_prior[i], F[i],
-                           aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1)  # fmt: skip
+                           aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, True)  # fmt: skip
         j0 = j1
         for j in range(4):
             q_out[i, j] = x[L.X_Q + j]

@@ -105,23 +105,23 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     q_bb = nb2 * dt
     # the offset's random walk, relative to the reference field (unit-free)
     q_oo = (p[L.P_MAG_OFFSET_RW] * aux[L.A_MREF_NORM]) ** 2 * dt
-    off = cov.offset_on(aux)
+    off = cov.offset_in(Pb, aux)
     # a destroyed offset block is rebuilt with the offset's prior, relative to the field
     var_off = (p[L.P_MAG_OFFSET_SIGMA] * aux[L.A_MREF_NORM]) ** 2
-    sc = cov.scale_on(aux)
+    sc = cov.scale_in(Pb, aux)
     q_kk = p[L.P_GYR_SCALE_RW] ** 2 * dt
     var_sc = p[L.P_GYR_SCALE_SIGMA] ** 2
     if dt > p[L.P_MAX_DT]:
         # A gap: integrating one held sample over it would invent a rotation. Keep the
         # attitude, let its uncertainty grow as if the rate were unknown at GAP_RATE.
-        Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok = Pb
+        Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
         if off:
             Poo = m3.add_diag(Poo, q_oo)
         if sc:
             Pkk = m3.add_diag(Pkk, q_kk)
         aux[L.A_DT_MISSED] = dt
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
-              Ptk, Pbk, Pkk, Pok)  # fmt: skip
+              Ptk, Pbk, Pkk, Pok, ext)  # fmt: skip
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
     missed = _missed_time(aux, dt)

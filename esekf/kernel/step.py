@@ -38,12 +38,13 @@ __all__ = [
 
 
 # -- the array forms: each loads P, runs one part, stores P (the step API uses these) --------
+# (as a run that may carry the extra states: the general code)
 
 
 @kernel
 def predict(x, P, aux, p, gyr, dt):
     """Propagate over dt with this gyro sample (see predict.predict_blocks); returns flags."""
-    f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux, True), aux, p, gyr, dt)
     cov.store(P, aux, Pb)
     normalize_state(x)
     return f
@@ -52,7 +53,7 @@ def predict(x, P, aux, p, gyr, dt):
 @kernel
 def update_rest(x, P, aux, rec, p, gyr, acc, dt):
     """Rest detection and zero-rate update (see models_rest.rest_blocks); returns flags."""
-    f, Pb = rest_blocks(x, cov.load(P, aux), aux, rec, p, gyr, acc, dt)
+    f, Pb = rest_blocks(x, cov.load(P, aux, True), aux, rec, p, gyr, acc, dt)
     cov.store(P, aux, Pb)
     normalize_state(x)
     return f
@@ -61,7 +62,7 @@ def update_rest(x, P, aux, rec, p, gyr, acc, dt):
 @kernel
 def update_acc(x, P, aux, rec, p, acc, dt):
     """Accelerometer update (see models_acc.acc_blocks); returns flags."""
-    f, Pb = acc_blocks(x, cov.load(P, aux), aux, rec, p, acc, dt)
+    f, Pb = acc_blocks(x, cov.load(P, aux, True), aux, rec, p, acc, dt)
     cov.store(P, aux, Pb)
     normalize_state(x)
     return f
@@ -70,7 +71,7 @@ def update_acc(x, P, aux, rec, p, acc, dt):
 @kernel
 def update_mag(x, P, aux, rec, p, mag):
     """Magnetometer update (see models_mag.mag_blocks); returns flags."""
-    f, Pb = mag_blocks(x, cov.load(P, aux), aux, rec, p, mag)
+    f, Pb = mag_blocks(x, cov.load(P, aux, True), aux, rec, p, mag)
     cov.store(P, aux, Pb)
     normalize_state(x)
     record_offset(aux, rec, p)
@@ -91,7 +92,7 @@ def _aid_flags(outcome):
 @kernel
 def update_aid(x, P, aux, p, par, st, qm, out):
     """One aiding measurement (see models_aid.aid_update); returns flags."""
-    outcome, Pb = aid_update(x, cov.load(P, aux), p, par, st, qm, out, aux)
+    outcome, Pb = aid_update(x, cov.load(P, aux, True), p, par, st, qm, out, aux)
     cov.store(P, aux, Pb)
     normalize_state(x)
     out[L.AO_CODE] = outcome
@@ -147,7 +148,8 @@ def reported_q(x, aux, p):
 
 
 @kernel
-def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1):
+def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1,
+         ext):  # fmt: skip
     """One IMU sample: predict with this sample's gyro over dt (the interval it ends), then
     rest detection / zero-rate update, accelerometer and magnetometer updates, then the
     aiding measurements j0 <= j < j1 of this sample (stream aid_sid[j], measured aid_q[j],
@@ -156,13 +158,16 @@ def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par,
     The first call initialises from the sample instead (its aiding measurements are not
     applied). gyr, acc, mag are 3-tuples; has_mag: a fresh magnetometer sample arrived with
     this IMU sample. P is loaded once and stored once; in between it lives in registers.
+    ext: the run may carry the states beyond [dtheta, db] (esekf.kernel.cov.may_extend), a
+    constant of the caller's loop, so that without them the compiled step is the plain
+    filter's.
     """
     clear_record(rec)
     if aux[L.A_INIT] < 0.5:
         for j in range(j0, j1):
             aid_out[j, L.AO_CODE] = AID_NOT_APPLIED
         return initialize(x, P, aux, p, gyr, acc, mag, has_mag) | (0 if has_mag else L.F_MAG_NONE)
-    flags, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    flags, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux, ext), aux, p, gyr, dt)
     flags, Pb = _imu_updates(x, Pb, aux, rec, p, gyr, acc, mag, has_mag, dt, flags)
     flags, Pb = _aid_updates(x, Pb, aux, p, aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, flags)
     cov.store(P, aux, Pb)
@@ -173,7 +178,7 @@ def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par,
 
 @kernel
 def step_recording(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, x_prior, P_prior, F,
-                   aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1):  # fmt: skip
+                   aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext):  # fmt: skip
     """:func:`step`, also writing the prior (after predict, before the updates) into
     x_prior and P_prior and the step's transition into F (N_ERR, N_ERR): what the smoother
     needs."""
@@ -189,7 +194,7 @@ def step_recording(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, x_prior, P_pri
                 P_prior[i, j] = P[i, j]
                 F[i, j] = 1.0 if i == j else 0.0
         return f
-    flags, Pb, A, B, P6 = predict_blocks(x, cov.load(P, aux), aux, p, gyr, dt)
+    flags, Pb, A, B, P6 = predict_blocks(x, cov.load(P, aux, ext), aux, p, gyr, dt)
     cov.store(P_prior, aux, P6)  # the aux blocks it writes are overwritten by the final store
     for i in range(L.N_X):
         x_prior[i] = x[i]

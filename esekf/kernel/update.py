@@ -192,7 +192,7 @@ def measure(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_slot, th
     state holding the offset estimate; ho1, ho2: the offset parts of the rows h1, h2 (ROWS
     kinds; used only with the offset's states).
     """
-    if cov.extended(aux):
+    if cov.extended(Pb, aux):
         return _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_slot,
                              threshold, timeout, dt, reopen_spec, gain, aux, ho1, ho2)  # fmt: skip
     v, s, s11, s12, s22, S, Si = _stats(Pb, kind, h1, h2, y, r)
