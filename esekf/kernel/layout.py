@@ -121,6 +121,12 @@ AUX: tuple[tuple[str, int], ...] = (
     ("dt_missed", 1),  # the time no sample covered in the last step (s; dropped samples, a gap)
     # seconds of field since the fit's averaged residual (hi_z) was last beyond ROBUST_K^2
     ("hi_quiet_t", 1),
+    ("gsl1", 3),  # slow low-pass of the accelerometer that teaches the scale, first stage (body)
+    ("gsl2", 3),  # its second stage
+    ("gsl_d1", 9),  # sensitivity of the first stage to the scale correction, d m / d s (row-major)
+    ("gsl_d2", 9),  # ... of the second
+    ("gsl_t", 1),  # time since the slow low-pass (re)started (s); 0: not started
+    ("gsl_due", 1),  # time since its last scale update (s)
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

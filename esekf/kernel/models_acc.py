@@ -7,6 +7,7 @@ import math
 from esekf.kernel import cov
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
+from esekf.kernel import scale_teach
 from esekf.kernel import update as U
 from esekf.kernel.adapt import acc_variance
 from esekf.kernel.jit import kernel
@@ -100,6 +101,22 @@ def scale_learns(x, aux, p, na):
 
 
 @kernel
+def _teach_scale(x, Pb, aux, p):
+    """The scale's update from the slow low-pass (esekf.kernel.scale_teach), where its
+    magnitude is within gyr_scale_acc_dev of gravity (a bound <= 0: always)."""
+    m = (aux[L.A_GSL2], aux[L.A_GSL2 + 1], aux[L.A_GSL2 + 2])
+    na = math.sqrt(m3.dot(m, m))
+    dev = p[L.P_GYR_SCALE_ACC_DEV]
+    if not (na > 0.0) or (dev > 0.0 and abs(na - p[L.P_GRAVITY]) > dev):
+        return Pb
+    z = (m[0] / na, m[1] / na, m[2] / na)
+    R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
+    y1, y2, h1, h2 = gravity_model(R, p, z)
+    e, f = _tangent_basis(R[6], R[7], R[8])
+    return scale_teach.teach(aux, Pb, p, h1, h2, e, f, y1, y2, na)
+
+
+@kernel
 def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     """Gravity-direction update from the accelerometer (specific force, +g up at rest).
 
@@ -116,6 +133,9 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     if not acc_usable(acc, p):
         return L.F_ACC_BAD, Pb
     flags = 0
+    slow = cov.scale_on(aux) and p[L.P_GYR_SCALE_LP_TAU] > 0.0
+    if slow and scale_teach.feed(aux, p, acc, dt):
+        Pb = _teach_scale(x, Pb, aux, p)
     tau = p[L.P_ACC_LP_TAU]
     if tau > 0.0:
         # the averages are kept in the body frame and turned with it by each predict; over
@@ -165,7 +185,8 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     # horizontal bias, and through the correlations what it can of the rest)
     mode = 1 if p[L.P_DECOUPLE] > 0.5 else 0
     if cov.scale_on(aux):
-        aux[L.A_GS_HOLD] = 0.0 if scale_learns(x, aux, p, na) else 1.0
+        # with the slow low-pass the scale learns from it alone
+        aux[L.A_GS_HOLD] = 0.0 if not slow and scale_learns(x, aux, p, na) else 1.0
     outcome, Pb = U.measure(
         x, Pb, p, U.ROWS2, (y1, y2, 0.0), h1, h2, var, rec, L.R_ACC_INNOV, L.R_ACC_NIS,
         aux, L.A_ACC_REJ_T, p[L.P_ACC_GATE], p[L.P_ACC_GATE_TIMEOUT], dt_acc,

@@ -17,6 +17,7 @@ import math
 from esekf.kernel import cov
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
+from esekf.kernel import scale_teach
 from esekf.kernel.adapt import gyr_density
 from esekf.kernel.jit import kernel
 from esekf.kernel.rot import compose_body, qexp, r_wb, rotmat_h, rotmat_j
@@ -176,6 +177,9 @@ def _predict_scaled(x, Pb, aux, p, dt, flags, u, ng2, nb2, q_bb, q_oo, off, var_
         P1 = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, True)
     # the smoother's prior, the scale taken as known (the filter's own step drops it)
     P6 = cov.predict(Pb, A, B, q_tt, 0.5 * nb2 * dt, q_bb, q_oo, off, Ck, q_kk, False)
+    if p[L.P_GYR_SCALE_LP_TAU] > 0.0:
+        # the low-pass that teaches the scale turns with the body, as the accelerometer's (_finish)
+        scale_teach.transport(aux, m3.t(rotmat_h(dq)) if p[L.P_GLOBAL] > 0.5 else A, u, dt)
     flags, P1 = _finish(x, P1, aux, p, q, dq, A, flags, off, var_off, True, var_sc)
     return flags, P1, A, B, P6
 
