@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import math
 
-from esekf.kernel import cov
+from esekf.kernel import cov, scale_teach
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
-from esekf.kernel import scale_teach
 from esekf.kernel import update as U
 from esekf.kernel.adapt import acc_variance
 from esekf.kernel.jit import kernel

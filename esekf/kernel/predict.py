@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import math
 
-from esekf.kernel import cov
+from esekf.kernel import cov, scale_teach
 from esekf.kernel import layout as L
 from esekf.kernel import mat3 as m3
-from esekf.kernel import scale_teach
 from esekf.kernel.adapt import gyr_density
 from esekf.kernel.jit import kernel
 from esekf.kernel.rot import compose_body, qexp, r_wb, rotmat_h, rotmat_j
