@@ -54,12 +54,16 @@ def test_the_scale_is_learned_through_linear_accelerations(sim_turns):
     assert np.all(np.abs(r.gyr_scale - s_true) < 0.2 * np.abs(s_true)), r.gyr_scale
 
 
-def test_inclination_near_that_of_a_gyro_without_the_scale_error(sim_turns):
-    cfg = FilterConfig().with_overrides(**SLOW)
-    learned = _incl_rms(run_filter(sim_turns.log, cfg).q_wb, sim_turns)
-    clean = FilterConfig().with_overrides(use_mag=False)
-    perfect = _incl_rms(run_filter(_without_scale_error(sim_turns), clean).q_wb, sim_turns)
-    assert learned < 1.5 * perfect + 0.05, (learned, perfect)
+def test_learning_the_scale_removes_most_of_the_harm_its_error_does(sim_turns):
+    """Inclination after the first 30 s: the filter without scale states suffers the whole
+    error (a 2 % scale turns 3 rad/s turns into 0.06 rad/s of drift); learning the scale
+    must leave at most a sixth of the excess over the filter on the error-free gyro."""
+    base = FilterConfig().with_overrides(use_mag=False, gyr_scale_sigma=0.0)
+    learned = _incl_rms(run_filter(sim_turns.log, base.with_overrides(**SLOW)).q_wb, sim_turns)
+    unlearned = _incl_rms(run_filter(sim_turns.log, base).q_wb, sim_turns)
+    perfect = _incl_rms(run_filter(_without_scale_error(sim_turns), base).q_wb, sim_turns)
+    assert unlearned > 3.0 * perfect  # the error does harm here, or the test says nothing
+    assert learned - perfect < (unlearned - perfect) / 6.0, (learned, unlearned, perfect)
 
 
 def test_the_sensitivity_is_the_finite_difference_of_the_predict(sim_turns):

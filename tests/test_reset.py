@@ -24,9 +24,10 @@ EPS = 1e-6
 
 def _blocks(P):
     """The kernel's blocks of P, without the magnetometer offset's or the gyro scale's states
-    (zero blocks)."""
+    (zero blocks), as a run that may carry them (the general code) holds them."""
     z = (0.0,) * 9
-    return (tuple(P[:3, :3].ravel()), tuple(P[:3, 3:].ravel()), tuple(P[3:, 3:].ravel()), z, z, z, z, z, z, z)
+    return (tuple(P[:3, :3].ravel()), tuple(P[:3, 3:].ravel()), tuple(P[3:, 3:].ravel()), z, z, z, z, z, z, z,
+            True)  # fmt: skip
 
 
 def _full(Pb) -> np.ndarray:

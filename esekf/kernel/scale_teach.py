@@ -11,14 +11,17 @@ the averaging time. That error is exactly what teaches the scale, and it is mode
 m the low-pass (two cascaded first-order stages of tau / 2, body frame) and D = dm/ds its
 sensitivity to the scale correction, each predict turns both,
 
-    m <- A m,    D <- A D + [A m]x diag(u) dt        (u = w_m - b, A = R{(1 + s) u dt}^T),
+    m <- A m,    D <- A D + [A m]x Jr(theta) diag(u) dt    (u = w_m - b, theta = (1 + s) u dt,
+                                                             A = Exp(theta)^T),
 
-the first-order change of Exp(-theta) m with theta (Sola 2017 eq. (143), the rotation of a
-vector by a small perturbation); each sample a moves m by alpha (a - m) and scales D by
-1 - alpha (a does not depend on s). The truth then reads m = g R^T e_z + D (s - s_true) +
-(what linear acceleration leaves), so its direction z = m / |m| is a measurement of the tilt
-and of the scale's error, with the tilt rows of the accelerometer's model
-(esekf.kernel.models_acc.gravity_model) and the scale rows -e_j^T D / |m| on the same
+the first-order change of Exp(theta)^T m with theta: Exp(theta + d) = Exp(theta) Exp(Jr d)
+with Jr the right Jacobian of SO(3) (Sola 2017 sec. 4.3.3), here to first order, I - [u dt]x
+/ 2 (the rest is O(|u dt|^2), or O(s |u dt|)), and Exp(dphi)^T v = v + [v]x dphi (Sola 2017
+eq. (143), the rotation of a vector by a small perturbation). Each sample a moves m by alpha
+(a - m) and scales D by 1 - alpha (a does not depend on s). The truth then reads m = g R^T
+e_z + D (s - s_true) + (what linear acceleration leaves), so its direction z = m / |m| is a
+measurement of the tilt and of the scale's error, with the tilt rows of the accelerometer's
+model (esekf.kernel.models_acc.gravity_model) and the scale rows -e_j^T D / |m| on the same
 tangent basis e_j. The update is a Schmidt update of everything but the scale (Sola 2017
 sec. 6.1, the Joseph form with the gain's other rows zero): the tilt keeps what the
 accelerometer's own updates make of it, the same data are not counted twice, and the scale
@@ -43,15 +46,17 @@ TEACH_PER_TAU = 10.0  # updates of the scale per time constant of the slow low-p
 
 @kernel
 def _turn_stage(aux, at_m, at_d, A, u, dt):
-    """One stage (m at at_m, D at at_d): D <- A D + [A m]x diag(u) dt, m <- A m."""
+    """One stage (m at at_m, D at at_d): D <- A D + [A m]x Jr diag(u) dt, m <- A m, with
+    Jr = I - [u dt]x / 2 the right Jacobian of the turn to first order (module docstring)."""
     am = m3.mv(A, (aux[at_m], aux[at_m + 1], aux[at_m + 2]))
     D = (aux[at_d], aux[at_d + 1], aux[at_d + 2], aux[at_d + 3], aux[at_d + 4], aux[at_d + 5],
          aux[at_d + 6], aux[at_d + 7], aux[at_d + 8])  # fmt: skip
     S = m3.skew(am)
+    SJ = m3.axpy(-0.5, m3.mul(S, m3.skew((u[0] * dt, u[1] * dt, u[2] * dt))), S)
     AD = m3.mul(A, D)
     for r in range(3):
         for c in range(3):
-            aux[at_d + 3 * r + c] = AD[3 * r + c] + S[3 * r + c] * u[c] * dt
+            aux[at_d + 3 * r + c] = AD[3 * r + c] + SJ[3 * r + c] * u[c] * dt
     for i in range(3):
         aux[at_m + i] = am[i]
 
