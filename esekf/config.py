@@ -72,12 +72,12 @@ class FilterConfig:
     gyr_noise_min: float = 1e-06
     # Gyro scale-factor correction s as error states, per axis omega = (1 + s) (w_m - b)
     # (esekf.kernel.predict): prior std of each component, dimensionless (0.02: the 2 % a
-    # consumer MEMS gyro's datasheet allows; tactical grades 1e-4). Observable only while
-    # the body turns. 0: no scale states (the filter is exactly the one without them). Off
-    # by default: it learns whatever the accelerometer's errors make of fast turns, and a
-    # systematic one (a lever arm's centripetal acceleration on a real rig) becomes a wrong
-    # scale; on a gyro whose scale is already good (a tactical grade) a wide prior lets
-    # linear accelerations turn into scale the same way
+    # consumer MEMS gyro's datasheet allows; 0.001 a calibrated one; tactical grades 1e-4).
+    # Observable only while the body turns; best taught by the slow low-pass below. 0: no
+    # scale states (the filter is exactly the one without them). Off by default: a prior
+    # wide enough for a consumer gyro makes every turn an attitude uncertainty that linear
+    # accelerations then fill in, which costs a good gyro more than it gives, and with these
+    # states every update takes the general (slower) path
     gyr_scale_sigma: float = 0.0
     # 1/sqrt(s), random walk of the scale correction (temperature drift); 0: a constant
     gyr_scale_rw: float = 0.0
