@@ -116,3 +116,14 @@ def test_covariance_stays_symmetric_positive_definite(sim_turns):
             np.testing.assert_array_equal(P[6:, 6:], P[6:, 6:].T)
             assert np.all(np.linalg.eigvalsh(P) > 0.0), i
     assert np.all(np.isfinite(f.q_wb))
+
+
+@pytest.mark.parametrize(("convention", "error"),
+                         [("jpl", "local"), ("hamilton", "global"), ("jpl", "global")])
+def test_every_convention_and_error_frame_learns_the_same_scale(sim_turns, convention, error):
+    """The low-pass is turned by the body-frame transition of whichever form the filter runs
+    (esekf.kernel.predict); the four forms are one filter, so they learn one scale."""
+    ref = run_filter(sim_turns.log, FilterConfig().with_overrides(**SLOW))
+    r = run_filter(sim_turns.log, FilterConfig().with_overrides(convention=convention, error=error, **SLOW))
+    np.testing.assert_allclose(r.gyr_scale, ref.gyr_scale, rtol=1e-6, atol=1e-9)
+    assert abs(_incl_rms(r.q_wb, sim_turns) - _incl_rms(ref.q_wb, sim_turns)) < 1e-6
