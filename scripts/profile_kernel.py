@@ -5,7 +5,8 @@ One compiled loop runs the step's parts up to a chosen stage (mode): 0 predict o
 state and the covariance, 1 plus the rest detector / zero-rate update, 2 plus the
 accelerometer update, 3 plus the magnetometer update (the whole step but aiding), 4 the
 whole step with the per-sample output writes of esekf.kernel.loop.run_log. The differences
-between stages are the parts' costs; configuration variants (no accelerometer low-pass,
+between stages are the parts' costs, for the defaults and for the gyro scale's states (which
+run the general code); configuration variants (no accelerometer low-pass,
 imu_delay, mag_delay, JPL, global error) are timed the same way. Interleaved rounds, CPU
 time, median per stage.
 
@@ -41,7 +42,7 @@ from esekf.kernel.step import initialize, reported_q
 
 
 @njit(_nrt=False, error_model="numpy", fastmath={"contract"})
-def _stages(mode, dt, gyr, acc, mag, p, x, P, aux, rec, q_out):
+def _stages(mode, ext, dt, gyr, acc, mag, p, x, P, aux, rec, q_out):
     n = dt.shape[0]
     for i in range(n):
         g = (gyr[i, 0], gyr[i, 1], gyr[i, 2])
@@ -51,7 +52,8 @@ def _stages(mode, dt, gyr, acc, mag, p, x, P, aux, rec, q_out):
         if aux[L.A_INIT] < 0.5:
             initialize(x, P, aux, p, g, a, m, True)
             continue
-        f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux, False), aux, p, g, dt[i])  # the plain filter
+        # ext: as esekf.kernel.loop.run_log decides it once per run (False: the plain filter)
+        f, Pb, _, _, _ = predict_blocks(x, cov.load(P, aux, ext), aux, p, g, dt[i])
         if mode >= 1 and f & (L.F_GYR_BAD | L.F_DT_BAD) == 0:
             f, Pb = rest_blocks(x, Pb, aux, rec, p, g, a, dt[i])
         if mode >= 2:
@@ -90,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
         x, P, aux, rec = new_state(p)
         q = np.empty((n, 4))
         if mode < 4:
-            return lambda: _stages(mode, dt, g, a, m, p, x, P, aux, rec, q)
+            ext = bool(cov.may_extend(p, aux))
+            return lambda: _stages(mode, ext, dt, g, a, m, p, x, P, aux, rec, q)
         b, var, recs = np.empty((n, 3)), np.empty((n, L.N_ERR)), np.empty((n, L.N_REC))
         fl, c = np.empty(n, np.uint32), np.empty((0, L.N_ERR, L.N_ERR))
         from esekf.kernel.loop import no_aids
@@ -99,7 +102,10 @@ def main(argv: list[str] | None = None) -> int:
         return lambda: run_log(dt, g, a, m, mn, p, x, P, aux, rec, q, b, var, recs, fl, c, *na)
 
     names = ["predict", "+ rest", "+ acc", "+ mag", "run_log"]
+    # the gyro scale's states, taught by the slow low-pass: the general code throughout
+    scaled = base.with_overrides(gyr_scale_sigma=0.001, gyr_scale_lp_tau=10.0)
     cases = {("default", names[k]): (base, k) for k in range(5)}
+    cases.update({("gyr scale states", names[k]): (scaled, k) for k in range(5)})
     for name, cfg in configs.items():
         if name != "default":
             cases[(name, "run_log")] = (cfg, 4)
@@ -115,11 +121,13 @@ def main(argv: list[str] | None = None) -> int:
             times[k].append(time.process_time() - t0)
     med = {k: float(np.median(v)) / n * 1e9 for k, v in times.items()}
     print(f"{n} samples, {args.repeat} rounds, CPU time, load {os.getloadavg()[0]:.1f}; ns/sample")
-    prev = 0.0
-    for s in names:
-        t = med[("default", s)]
-        print(f"  {s:12s} {t:7.1f}  (part {t - prev:6.1f})")
-        prev = t
+    for variant in ("default", "gyr scale states"):
+        print(f"  {variant}:")
+        prev = 0.0
+        for s in names:
+            t = med[(variant, s)]
+            print(f"    {s:12s} {t:7.1f}  (part {t - prev:6.1f})")
+            prev = t
     ref = med[("default", "run_log")]
     for name in configs:
         if name != "default":
