@@ -56,18 +56,17 @@ def test_an_unknown_profile_is_one_line_naming_the_profiles(tmp_path):
 
 
 def test_broad_profile_figures_on_a_real_trial(broad_trial):
-    """Trial 01's 60 s slice with the profile: the figures of the tuned configuration (with
-    the gyro scale's states, which a 60 s slice barely teaches)."""
+    """Trial 01's 60 s slice with the profile: the figures of the tuned configuration."""
     gt, mask = broad_trial.truth_at_samples(), broad_trial.score_mask
     cfg = load_config("broad")
     s9 = score(run_filter(broad_trial, cfg).q_wb, gt, mask)
     s6 = score(run_filter(broad_trial, cfg.with_overrides(use_mag=False)).q_wb, gt, mask, six_d=True)
-    assert s9.total == pytest.approx(2.3881, abs=5e-4)
-    assert s6.inclination == pytest.approx(0.4211, abs=5e-4)
+    assert s9.total == pytest.approx(2.3788, abs=5e-4)
+    assert s6.inclination == pytest.approx(0.4236, abs=5e-4)
 
 
 @pytest.mark.skipif(SAMPLE is None, reason="no bundled sample log in datasets/")
 def test_broad_profile_replays_the_sample_as_documented(tmp_path):
     proc = run_cli(["replay", SAMPLE, "--config", "broad", "--rerun", "none"], cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "errors     total 1.811, heading 1.705, inclination 0.611 deg" in proc.stdout, proc.stdout
+    assert "errors     total 1.822, heading 1.704, inclination 0.644 deg" in proc.stdout, proc.stdout
