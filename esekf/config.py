@@ -100,8 +100,9 @@ class FilterConfig:
     # s, time constant of a slow low-pass of the accelerometer that teaches the scale
     # (esekf.kernel.scale_teach) instead of the accelerometer's own updates: over it a
     # bounded velocity leaves little linear acceleration (the mean over T is dv / T), and the
-    # turn the gyro gave it is modelled, so turns teach the scale and the guards above are not
-    # needed. 0: the accelerometer's updates teach it, under the guards
+    # turn the gyro gave it is modelled, so turns teach the scale; of the guards above only
+    # gyr_scale_acc_dev applies, to the low-pass's magnitude. 0: the accelerometer's updates
+    # teach it, under the guards
     gyr_scale_lp_tau: float = 0.0
     # m/s^2, std of what linear acceleration leaves in that low-pass, per time constant
     # (a change of velocity of 1 m/s over 10 s)
