@@ -12,7 +12,11 @@ the few numba runtime hooks the compiled code references on its error path (ther
 flag the error for esekf.native, which raises it).
 
 Any failure (no C compiler, a compile or link error) leaves no library behind: runs then
-use numba's cache, as before.
+use numba's cache, as before. A failure the same code would meet again on this machine (the
+C compiler's refusal, a library that does not load) is noted for good, in a ``.failed``
+file beside the library; any other (a file or folder gone from under the build, a full
+disk, an interrupted builder) in a ``.retry`` file, and the build is tried again once that
+is RETRY_S old.
 
 The run that finds no library starts the build in a process of its own (:func:`start`,
 ``python -m esekf.native_build``) and goes on with numba: the build compiles every entry
@@ -42,6 +46,12 @@ __all__ = ["build", "possible", "sample_calls", "start"]
 
 # s: a lock file older than this is a builder that died (a build takes minutes at most)
 LOCK_STALE_S = 3600.0
+# s: a build that failed for a passing reason (a .retry file) is tried again after this
+RETRY_S = 3600.0
+
+
+class _Refused(RuntimeError):
+    """The C compiler or the loader refused the library: the same would happen again."""
 
 # The C part: the key; the numba runtime functions the compiled code references on its
 # error path, which numba's helper library would provide (it is not loaded in a process
@@ -169,20 +179,31 @@ def _compiler() -> str | None:
     return shutil.which(os.environ.get("CC") or "cc")
 
 
+def _retry_wait(so: Path) -> bool:
+    """Whether a passing failure of the build of so is younger than RETRY_S."""
+    try:
+        return time.time() - so.with_suffix(".retry").stat().st_mtime < RETRY_S
+    except OSError:
+        return False
+
+
 def possible(k: str | None = None) -> bool:
-    """Whether :func:`build` would try: a C compiler, and no earlier failure for key k."""
-    return _compiler() is not None and not native.paths(k)[0].with_suffix(".failed").exists()
+    """Whether :func:`build` would try: a C compiler, no lasting failure for key k and no
+    passing one younger than RETRY_S."""
+    so = native.paths(k)[0]
+    return _compiler() is not None and not so.with_suffix(".failed").exists() and not _retry_wait(so)
 
 
 def build(k: str | None = None) -> Path | None:
     """Write the native library for key k (default: this process's) into esekf.native's
     folder; its path, or None where it could not be built (no C compiler on PATH or $CC,
-    or a failure, noted in a ``.failed`` file beside it so that later runs do not retry)."""
+    or a failure: one that would recur is noted in a ``.failed`` file beside it, so that
+    later runs do not try again; any other in a ``.retry`` file, tried again after RETRY_S)."""
     k = k or native.key()
     cc = _compiler()
     so, manifest = native.paths(k)
-    failed = so.with_suffix(".failed")
-    if cc is None or failed.exists():
+    failed, retry = so.with_suffix(".failed"), so.with_suffix(".retry")
+    if cc is None or failed.exists() or _retry_wait(so):
         return None
     try:
         so.parent.mkdir(parents=True, exist_ok=True)
@@ -205,19 +226,24 @@ def build(k: str | None = None) -> Path | None:
                 capture_output=True, timeout=300,
             )  # fmt: skip
             if done.returncode != 0 or not out.is_file():
-                raise RuntimeError(done.stderr.decode(errors="replace"))
+                raise _Refused(done.stderr.decode(errors="replace"))
             # a symbol the compiled code needs and nothing defines shows only when loading
-            ctypes.CDLL(str(out))
+            try:
+                ctypes.CDLL(str(out))
+            except OSError as e:
+                raise _Refused(str(e)) from e
             meta = work / "lib.json"
             meta.write_text(json.dumps({"format": native.FORMAT, "key": k, "entries": entries}))
             # the library first: a manifest names only a library that is complete
             os.replace(out, so)
             os.replace(meta, manifest)
     except Exception as e:  # any failure: numba's cache serves the runs
-        # not tried again for this key: the build would fail the same way on every run
+        # a refusal is not tried again for this key: it would recur on every run
+        note = failed if isinstance(e, _Refused) else retry
         with contextlib.suppress(OSError):
-            failed.write_text(f"{type(e).__name__}: {e}\n")
+            note.write_text(f"{type(e).__name__}: {e}\n")
         return None
+    retry.unlink(missing_ok=True)
     native.forget()
     return so
 

@@ -217,7 +217,42 @@ def test_a_failed_build_is_not_tried_again(on, monkeypatch, tmp_path):
     so, manifest = native.paths()
     assert not so.exists() and not manifest.exists()
     assert "cannot link" in so.with_suffix(".failed").read_text()
+    assert not so.with_suffix(".retry").exists()
     assert not native_build.possible()
+
+
+def test_a_build_that_failed_for_a_passing_reason_is_tried_again_later(on, monkeypatch, tmp_path):
+    """A file gone from under the build (a temporary folder removed while it ran) is no
+    reason never to build again: noted in a .retry file, not tried while that is younger
+    than RETRY_S, tried once it is older, and the note goes once a build succeeds."""
+    import os
+    import time
+
+    from esekf import native_build
+
+    calls = []
+
+    def vanished():
+        calls.append(1)
+        raise FileNotFoundError(2, "No such file or directory")
+
+    monkeypatch.setenv(native.DIR_ENV, str(tmp_path / "lib"))
+    native.forget()
+    real = native_build.sample_calls
+    monkeypatch.setattr(native_build, "sample_calls", vanished)
+    assert native_build.build() is None
+    so, manifest = native.paths()
+    assert not so.exists() and not manifest.exists() and not so.with_suffix(".failed").exists()
+    retry = so.with_suffix(".retry")
+    assert "FileNotFoundError" in retry.read_text()
+    assert not native_build.possible()
+    assert native_build.build() is None and len(calls) == 1  # not tried again yet
+    old = time.time() - native_build.RETRY_S - 1.0
+    os.utime(retry, (old, old))
+    assert native_build.possible()
+    monkeypatch.setattr(native_build, "sample_calls", real)
+    assert native_build.build() == so and so.is_file()
+    assert not retry.exists()
 
 
 def test_a_library_that_does_not_load_is_not_installed(on, monkeypatch, tmp_path):
@@ -234,6 +269,7 @@ def test_a_library_that_does_not_load_is_not_installed(on, monkeypatch, tmp_path
     so, manifest = native.paths()
     assert not so.exists() and not manifest.exists()
     assert "NRT_MemInfo_alloc_aligned" in so.with_suffix(".failed").read_text()
+    assert not native_build.possible()
 
 
 _REPLAY = (
