@@ -26,15 +26,18 @@ import importlib.abc
 import sys
 import threading
 from collections.abc import Iterator
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
 from esekf.progress import is_terminal
 
+if TYPE_CHECKING:
+    from esekf.config import FilterConfig
+
 __all__ = ["NOTICE", "is_cached", "load", "prepare"]
 
-NOTICE = "esekf: compiling the filter (first run only, about 30 s)..."
+NOTICE = "esekf: compiling the filter (first run only, a minute or two)..."
 AFTER_S = 1.0  # the notice's delay where the cache cannot be read
 # What numba's set-up imports only to probe for features the compiled code does not use.
 PROBED = ("scipy.linalg", "cffi")
@@ -87,12 +90,20 @@ def is_cached(dispatcher: object) -> bool | None:
         return None
 
 
-def _calls(smoother: bool, csv: bool = False) -> list[tuple[object, tuple]]:
+def _calls(smoother: bool, csv: bool = False, general: bool = False) -> list[tuple[object, tuple]]:
     """The compiled functions a run calls, each with arguments of the run's types and no
-    samples (a call over nothing only loads or compiles); csv: also the CSV writer's."""
+    samples (a call over nothing only loads or compiles): the whole-log loop's plain copy,
+    or with general its general copy (esekf.kernel.extend); csv: also the CSV writer's."""
     from esekf.config import FilterConfig
     from esekf.kernel import layout
-    from esekf.kernel.loop import new_state, no_aids, run_log, run_log_recording, store_records
+    from esekf.kernel.loop import (
+        new_state,
+        no_aids,
+        run_log_general,
+        run_log_plain,
+        run_log_recording,
+        store_records,
+    )  # fmt: skip
 
     p = FilterConfig().to_params()
     x, P, aux, rec = new_state(p)
@@ -103,7 +114,8 @@ def _calls(smoother: bool, csv: bool = False) -> list[tuple[object, tuple]]:
     inputs = (z(), z(3), z(3), z(3), z(dtype=np.bool_), p, x, P, aux, rec)
     recs, flags = z(layout.N_REC), z(dtype=np.uint32)
     calls: list[tuple[object, tuple]] = [
-        (run_log, (*inputs, z(4), z(3), z(6), recs, flags, z(6, 6), *no_aids())),
+        (run_log_general if general else run_log_plain, (*inputs, z(4), z(3), z(6), recs, flags, z(6, 6),
+                                                          *no_aids())),
         (store_records, (recs, z(2), z(), z(), z(2), z(), z(), z(), z(3), z(3))),
     ]
     if smoother:
@@ -124,24 +136,32 @@ def _calls(smoother: bool, csv: bool = False) -> list[tuple[object, tuple]]:
 
 
 def load(
-    *, smoother: bool = False, csv: bool = False, enabled: bool = True, stream: TextIO | None = None
-) -> None:
+    *, smoother: bool = False, csv: bool = False, enabled: bool = True, stream: TextIO | None = None,
+    config: FilterConfig | None = None,
+) -> None:  # fmt: skip
     """Load (or compile) what a filter run needs, saying so on stream (default stderr; a
     terminal only, as the progress bars) when it compiles. smoother: also what
     esekf.smoother.smooth needs; csv: also what writing estimates to CSV needs. enabled:
-    False for --quiet.
+    False for --quiet. config: the run's configuration (default: the defaults), which
+    decides the copy of the whole-log loop it takes (esekf.kernel.extend).
 
     Where the native library (esekf.native) is there, a run loads nothing else; where it
     is not, this run starts writing it in a process of its own once numba has loaded or
     compiled the filter.
     """
     from esekf import native
+    from esekf.config import FilterConfig
+    from esekf.kernel import layout
+    from esekf.kernel.extend import COPIES, copy_for
 
+    p = (config or FilterConfig()).to_params()
+    copy = copy_for(p, np.zeros(layout.N_AUX))
     lib = native.library()
-    if lib is not None and (not smoother or all(name in lib for name in native.SMOOTHER_ENTRIES)):
+    needs = (copy, *(native.SMOOTHER_ENTRIES if smoother else ()))
+    if lib is not None and all(name in lib for name in needs):
         return  # the native library holds all such a run calls: numba is not even imported
     stream = stream if stream is not None else sys.stderr
-    calls = _calls(smoother, csv=csv)
+    calls = _calls(smoother, csv=csv, general=copy == COPIES[1])
     show = enabled and is_terminal(stream)
 
     def notice() -> None:

@@ -134,7 +134,9 @@ class Eskf:
         aid: ``{stream: q_wb_wxyz}``, stream an index into the constructor's ``aids``; the
         measurements of a sample are applied in stream order (as the whole-log run applies
         those of one sample). What became of them: :attr:`aid_results`."""
-        from esekf.kernel.loop import run_log
+        from esekf.native import entry
+
+        run_log = entry("run_log")
 
         b = self._buf
         b["dt"][0] = float(dt)

@@ -29,9 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
+from esekf.kernel.extend import copy_for
+
 __all__ = [
-    "DIR_ENV", "ENTRY_POINTS", "ENV", "SMOOTHER_ENTRIES", "cache_dir", "enabled", "entry", "key", "library",
-    "paths",
+    "DIR_ENV", "ENTRY_POINTS", "ENV", "SMOOTHER_ENTRIES", "RunLog", "cache_dir", "enabled", "entry", "key",
+    "library", "paths",
 ]  # fmt: skip
 
 ENV = "ESEKF_NATIVE"  # "0": numba always
@@ -39,7 +41,8 @@ DIR_ENV = "ESEKF_NATIVE_DIR"  # the library's folder (default: the per-user cach
 FORMAT = 1  # the manifest's and the calling convention's version
 # Each entry point the library holds: name -> (module, attribute) of its numba dispatcher.
 ENTRY_POINTS = {
-    "run_log": ("esekf.kernel.loop", "run_log"),
+    "run_log_plain": ("esekf.kernel.loop", "run_log_plain"),
+    "run_log_general": ("esekf.kernel.loop", "run_log_general"),
     "store_records": ("esekf.kernel.loop", "store_records"),
     "run_log_recording": ("esekf.kernel.loop", "run_log_recording"),
     "smooth_backward": ("esekf.smoother_passes", "backward"),
@@ -197,8 +200,20 @@ def numba_entry(name: str):
     return getattr(importlib.import_module(module), attr)
 
 
+class RunLog:
+    """esekf.kernel.loop.run_log's choice between the loop's two copies
+    (esekf.kernel.extend.copy_for), each from the library where it holds it, else numba's
+    dispatcher, resolved at its first call (numba compiles a copy only when a run needs it)."""
+
+    def __call__(self, *args) -> None:
+        entry(copy_for(args[5], args[8]))(*args)
+
+
 def entry(name: str):
-    """Entry point name: from the native library where it holds it, else numba's dispatcher."""
+    """Entry point name: from the native library where it holds it, else numba's dispatcher.
+    "run_log": a :class:`RunLog`, the choice between the loop's two copies."""
+    if name == "run_log":
+        return RunLog()
     lib = library()
     if lib is not None and name in lib:
         return lib[name]

@@ -108,7 +108,7 @@ def sample_calls() -> dict[str, tuple[object, tuple]]:
     esekf.compiled loads the filter with)."""
     from esekf.compiled import _calls
 
-    found = {f: args for f, args in _calls(True, csv=True)}
+    found = {f: args for f, args in [*_calls(True, csv=True), *_calls(False, general=True)]}
     calls = {}
     for name in native.ENTRY_POINTS:
         f = native.numba_entry(name)

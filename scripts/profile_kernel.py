@@ -7,7 +7,7 @@ accelerometer update, 3 plus the magnetometer update (the whole step but aiding)
 whole step with the per-sample output writes of esekf.kernel.loop.run_log. The differences
 between stages are the parts' costs, for the defaults and for the gyro scale's states (which
 run the general code); configuration variants (no accelerometer low-pass,
-imu_delay, mag_delay, JPL, global error) are timed the same way. Interleaved rounds, CPU
+imu_delay, mag_delay, no hard-iron fit, JPL, global error) are timed the same way. Interleaved rounds, CPU
 time, median per stage.
 
     python scripts/profile_kernel.py [--samples N] [--repeat R]
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench_speed import load_data
 
 from esekf.config import FilterConfig
-from esekf.kernel import cov
+from esekf.kernel import cov, extend
 from esekf.kernel import layout as L
 from esekf.kernel.loop import new_state, run_log, time_steps
 from esekf.kernel.models_acc import acc_blocks
@@ -83,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         "acc_lp_tau 0": base.with_overrides(acc_lp_tau=0.0),
         "imu_delay 5 ms": base.with_overrides(imu_delay=0.005),
         "mag_delay 5 ms": base.with_overrides(mag_delay=0.005),
+        "no hard-iron fit": base.with_overrides(mag_iron_tau=0.0),
         "JPL": base.with_overrides(convention="jpl"),
         "global error": base.with_overrides(error="global"),
     }
@@ -92,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         x, P, aux, rec = new_state(p)
         q = np.empty((n, 4))
         if mode < 4:
-            ext = bool(cov.may_extend(p, aux))
+            ext = extend.may_extend(p, aux)
             return lambda: _stages(mode, ext, dt, g, a, m, p, x, P, aux, rec, q)
         b, var, recs = np.empty((n, 3)), np.empty((n, L.N_ERR)), np.empty((n, L.N_REC))
         fl, c = np.empty(n, np.uint32), np.empty((0, L.N_ERR, L.N_ERR))

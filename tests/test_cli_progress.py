@@ -74,19 +74,19 @@ def test_compile_notice_on_a_cold_cache_only(tmp_path, monkeypatch):
     path.write_text(KERNEL_SRC)
     cold = _import_kernel(path).twice
     assert compiled.is_cached(cold) is False
-    monkeypatch.setattr(compiled, "_calls", lambda smoother, csv=False: [(cold, (1.0,))])
+    monkeypatch.setattr(compiled, "_calls", lambda smoother, csv=False, general=False: [(cold, (1.0,))])
     term = FakeTerminal()
     compiled.load(stream=term)
     assert term.getvalue() == compiled.NOTICE + "\n"
     warm = _import_kernel(path).twice  # a new process would see the same cache
     assert compiled.is_cached(warm) is True
-    monkeypatch.setattr(compiled, "_calls", lambda smoother, csv=False: [(warm, (1.0,))])
+    monkeypatch.setattr(compiled, "_calls", lambda smoother, csv=False, general=False: [(warm, (1.0,))])
     term = FakeTerminal()
     compiled.load(stream=term)
     assert term.getvalue() == ""
     # not on a pipe, nor with --quiet
     other = _import_kernel(path, "other").twice
-    monkeypatch.setattr(compiled, "_calls", lambda smoother, csv=False: [(other, (1.0,))])
+    monkeypatch.setattr(compiled, "_calls", lambda smoother, csv=False, general=False: [(other, (1.0,))])
     pipe = io.StringIO()
     compiled.load(stream=pipe)
     term = FakeTerminal()
@@ -102,7 +102,9 @@ def test_compile_notice_after_a_second_when_the_cache_cannot_be_read(monkeypatch
     monkeypatch.setattr(compiled, "is_cached", lambda f: None)
     monkeypatch.setattr(compiled, "AFTER_S", 0.2)
     for seconds, expected in ((1.0, compiled.NOTICE + "\n"), (0.0, "")):
-        monkeypatch.setattr(compiled, "_calls", lambda smoother, csv=False, s=seconds: [(time.sleep, (s,))])
+        monkeypatch.setattr(
+            compiled, "_calls", lambda smoother, csv=False, general=False, s=seconds: [(time.sleep, (s,))]
+        )
         term = FakeTerminal()
         compiled.load(stream=term)
         time.sleep(0.3)  # a timer left running would write now

@@ -62,9 +62,9 @@ def test_editing_an_inlined_file_recompiles_with_a_warm_cache(tmp_path):
     tree = _copy_package(tmp_path / "tree")
     warm = tmp_path / "warm"
     before = _final_attitude(tree, warm)
-    assert list(warm.rglob("loop.run_log-*.nbi")), "the first run wrote no cache for the loop"
-    # Hamilton's product with JPL's cross term on x: rot.py is inlined into loop.py's run_log,
-    # whose own file does not change.
+    assert list(warm.rglob("loop.run_log_plain-*.nbi")), "the first run wrote no cache for the loop"
+    # Hamilton's product with JPL's cross term on x: rot.py is inlined into loop.py's
+    # run_log_plain, whose own file does not change.
     _edit(
         tree / "esekf/kernel/rot.py",
         "pw * qx + px * qw + py * qz - pz * qy,",
@@ -87,7 +87,8 @@ def test_every_compiled_function_of_the_package_carries_the_whole_source_stamp()
         "kernel/cov.py", "kernel/jit.py", "kernel/layout.py", "kernel/loop.py", "kernel/mat3.py",
         "kernel/rot.py", "kernel/step.py", "smoother.py", "smoother_passes.py", "mag_delay.py",
     }  # fmt: skip
-    fns = (rot.qmul_h, cov.reset, step.step, loop.run_log, smoother_passes.backward, mag_delay._integrate)
+    fns = (rot.qmul_h, cov.reset, step.step, loop.run_log_plain, loop.run_log_general,
+           smoother_passes.backward, mag_delay._integrate)  # fmt: skip
     for fn in fns:
         locator = fn._cache._impl.locator
         assert isinstance(locator, cache._WholeSourceStamp), fn

@@ -2,11 +2,11 @@
 
 esekf.kernel.loop.run_log runs a log that cannot carry the states beyond [dtheta, db]
 (magnetometer offset, gyro scale) through a copy of its loop compiled with those states
-known to be off; run_log_general always takes the general copy. Both come from one source,
-and on a run without those states they must give every output bit for bit, through the
-branches: gaps, dropped samples, bad and saturated gyro samples, bad magnetometer samples,
-disturbances, gating and its timeouts, rest, both conventions and error frames, the field
-direction, the delays, the hard-iron fit, an aiding stream.
+known to be off (run_log_plain), any other through the general copy (run_log_general).
+Both come from one source, and on a run without those states they must give every output
+bit for bit, through the branches: gaps, dropped samples, bad and saturated gyro samples,
+bad magnetometer samples, disturbances, gating and its timeouts, rest, both conventions and
+error frames, the field direction, the delays, the hard-iron fit, an aiding stream.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pytest
 
 from esekf import native
 from esekf.config import FilterConfig
-from esekf.kernel import cov
+from esekf.kernel import extend
 from esekf.kernel import layout as L
 from esekf.run import run_arrays, run_filter
 from esekf.simulate import SimConfig, simulate
@@ -52,7 +52,7 @@ def _plain_and_general(monkeypatch, run):
     copy, numba's own code both times."""
     monkeypatch.setenv(native.ENV, "0")
     a = run()
-    monkeypatch.setitem(native.ENTRY_POINTS, "run_log", ("esekf.kernel.loop", "run_log_general"))
+    monkeypatch.setitem(native.ENTRY_POINTS, "run_log_plain", ("esekf.kernel.loop", "run_log_general"))
     b = run()
     return _outputs(a), _outputs(b)
 
@@ -82,7 +82,7 @@ def _corrupted(sim):
 def test_the_plain_loop_gives_the_general_loops_bits(sim, monkeypatch, name):
     config = FilterConfig().with_overrides(**CONFIGS[name])
     p = config.to_params()
-    assert not cov.may_extend(p, np.zeros(L.N_AUX)), "the configuration must take the plain loop"
+    assert not extend.may_extend(p, np.zeros(L.N_AUX)), "the configuration must take the plain loop"
     log = dataclasses.replace(sim.log, aids=(sim.aid,))
     a, b = _plain_and_general(monkeypatch, lambda: run_filter(log, config, store_cov=True))
     _assert_same(a, b)
@@ -98,7 +98,22 @@ def test_the_plain_loop_gives_the_general_loops_bits_on_bad_samples(sim, monkeyp
     assert np.isfinite(a["q_wb"]).all()
 
 
-def test_a_run_with_the_extra_states_takes_the_general_loop():
+def test_a_run_with_the_extra_states_takes_the_general_loop(sim, monkeypatch):
     aux = np.zeros(L.N_AUX)
-    assert cov.may_extend(FilterConfig(mag_offset_sigma=1.0).to_params(), aux)
-    assert cov.may_extend(FilterConfig(gyr_scale_sigma=0.01).to_params(), aux)
+    assert extend.copy_for(FilterConfig().to_params(), aux) == "run_log_plain"
+    for config in (FilterConfig(mag_offset_sigma=1.0), FilterConfig(gyr_scale_sigma=0.01)):
+        assert extend.copy_for(config.to_params(), aux) == "run_log_general"
+    for flag in (L.A_MO_INIT, L.A_GS_INIT):  # a state that already carries them
+        on = aux.copy()
+        on[flag] = 1.0
+        assert extend.copy_for(FilterConfig().to_params(), on) == "run_log_general"
+    # and the runs go there, through the same choice the native library's loader makes
+    monkeypatch.setenv(native.ENV, "0")
+    taken: list[str] = []
+    real = native.numba_entry
+    monkeypatch.setattr(native, "numba_entry", lambda name: taken.append(name) or real(name))
+    run_filter(sim.log, FilterConfig(gyr_scale_sigma=0.01))
+    assert {n for n in taken if n.startswith("run_log")} == {"run_log_general"}
+    taken.clear()
+    run_filter(sim.log, FilterConfig())
+    assert {n for n in taken if n.startswith("run_log")} == {"run_log_plain"}

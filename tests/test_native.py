@@ -65,10 +65,10 @@ def _arrays(obj, prefix=""):
 
 def _native_and_numba(monkeypatch, log, config=None):
     assert native.library() is not None, "the library was not loaded"
-    assert isinstance(native.entry("run_log"), native.NativeEntry)
+    assert isinstance(native.entry("run_log_plain"), native.NativeEntry)
     a = run_filter(log, config, store_cov=True)
     monkeypatch.setenv(native.ENV, "0")
-    assert not isinstance(native.entry("run_log"), native.NativeEntry)
+    assert not isinstance(native.entry("run_log_plain"), native.NativeEntry)
     b = run_filter(log, config, store_cov=True)
     monkeypatch.setenv(native.ENV, "1")
     return a, b
@@ -163,7 +163,7 @@ def test_a_broken_library_falls_back_to_numba(on, monkeypatch, tmp_path):
     so.write_bytes(b"\x7fELF not really")
     manifest.write_text(json.dumps({"format": native.FORMAT, "key": "f" * 64, "entries": {}}))
     assert native.library() is None
-    assert not isinstance(native.entry("run_log"), native.NativeEntry)
+    assert not isinstance(native.entry("run_log_plain"), native.NativeEntry)
 
 
 def test_a_library_built_for_another_key_is_not_loaded(on, monkeypatch):

@@ -109,7 +109,9 @@ def test_a_first_run_says_it_compiles_before_it_does_and_compiles_the_same_filte
     assert code == 0, err
     assert NOTICE in err
     assert "filter" in err and err.index(NOTICE) < err.index("filter")
-    assert list((tmp_path / "empty-cache").rglob("loop.run_log-*.nbi")), "nothing was compiled there"
+    assert list((tmp_path / "empty-cache").rglob("loop.run_log_plain-*.nbi")), "nothing was compiled there"
+    # the defaults carry no extra states: the general copy of the loop is not compiled
+    assert not list((tmp_path / "empty-cache").rglob("loop.run_log_general-*.nbi"))
     est = read_estimates_csv(tmp_path / "x.csv")
     here = run_filter(read_log(log), FilterConfig())
     for k, c in enumerate(("qw", "qx", "qy", "qz")):

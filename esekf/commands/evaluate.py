@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     aid_lines: list[str] = []
     state_runs = []
     aid_toml = ""
-    load(enabled=not args.quiet)
+    load(enabled=not args.quiet, config=config)
     with Progress("evaluate", enabled=not args.quiet) as bar:
         for k, path in enumerate(args.logs):
             log = read_one(path, args)

@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
     log = read_one(log_path, args)
     aids, aid_toml = log_aids(args, log)
     csv = any(o.suffix.lower() == ".csv" for o in outs)
-    load(smoother=args.smooth, csv=csv, enabled=not args.quiet)
+    load(smoother=args.smooth, csv=csv, enabled=not args.quiet, config=config)
     if args.smooth:
         from esekf.smoother import smooth
 

@@ -16,4 +16,5 @@ models_mag  - the magnetometer: heading or field direction, disturbance detectio
 models_aid  - absolute attitude or heading from another source (aiding streams)
 step        - one IMU sample through all of them, and the step API's separate parts
 loop        - the whole-log loop every run goes through, and the smoother's forward pass
+extend      - which of the loop's two compiled copies a run takes (importable without numba)
 """

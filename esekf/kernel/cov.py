@@ -45,8 +45,8 @@ def _aux9(aux, at):
 @kernel
 def load(P, aux, ext):
     """The blocks of P and of the extra states, and ext: whether this run may carry the extra
-    states (:func:`may_extend`, decided once per run); ext = False gives the plain 6-state
-    filter's constant zero blocks."""
+    states (esekf.kernel.extend.may_extend, decided once per run); ext = False gives the
+    plain 6-state filter's constant zero blocks."""
     Ptt = (P[0, 0], P[0, 1], P[0, 2], P[1, 0], P[1, 1], P[1, 2], P[2, 0], P[2, 1], P[2, 2])
     Ptb = (P[0, 3], P[0, 4], P[0, 5], P[1, 3], P[1, 4], P[1, 5], P[2, 3], P[2, 4], P[2, 5])
     Pbb = (P[3, 3], P[3, 4], P[3, 5], P[4, 3], P[4, 4], P[4, 5], P[5, 3], P[5, 4], P[5, 5])
@@ -59,16 +59,6 @@ def load(P, aux, ext):
         Ptk, Pbk, Pkk = _aux9(aux, L.A_P_TK), _aux9(aux, L.A_P_BK), _aux9(aux, L.A_P_KK)
         Pok = _aux9(aux, L.A_P_OK)
     return (Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext)
-
-
-@kernel
-def may_extend(p, aux):
-    """Whether a run from this state may carry the states beyond [dtheta, db]: configured
-    (mag_offset_sigma or gyr_scale_sigma > 0; only then are their flags ever set) or already
-    on. Decided once per run (esekf.kernel.loop), so that a run without them goes through
-    the plain filter's code."""
-    return (p[L.P_MAG_OFFSET_SIGMA] > 0.0 or p[L.P_GYR_SCALE_SIGMA] > 0.0 or aux[A_MO_INIT] > 0.5
-            or aux[L.A_GS_INIT] > 0.5)  # fmt: skip
 
 
 @kernel

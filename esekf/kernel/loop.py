@@ -3,7 +3,8 @@
 Every way of running the filter goes through :func:`run_log` (the whole-log run, its
 progress chunks, the step API's single samples, each filter of a batch), so that all of
 them give bit-identical numbers: the compiler may fuse multiply-adds, and only one
-compiled copy of the step guarantees it fuses them the same way everywhere.
+compiled copy of the step per kind of run (:func:`run_log_plain`, :func:`run_log_general`)
+guarantees it fuses them the same way everywhere.
 
 The loops allocate nothing (kernel functions run without reference counting) and release
 the GIL: state and outputs are allocated by the caller (esekf.run), which also sets up
@@ -16,20 +17,20 @@ import numpy as np
 
 from esekf.kernel import layout as L
 from esekf.kernel.arrays import new_state, no_aids, time_steps
-from esekf.kernel.cov import may_extend
+from esekf.kernel.extend import COPIES, copy_for
 from esekf.kernel.jit import entry, kernel
 from esekf.kernel.step import reported_q, step, step_recording
 
 __all__ = [
-    "new_state", "no_aids", "run_log", "run_log_general", "run_log_recording", "store_records", "time_steps",
+    "new_state", "no_aids", "run_log", "run_log_general", "run_log_plain", "run_log_recording",
+    "store_records", "time_steps",
 ]  # fmt: skip
 
 
-@entry
 def run_log(
     dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
     aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out,
-):  # fmt: skip
+) -> None:  # fmt: skip
     """Run the filter over a log (or one chunk of it) from state (x, P, aux), one output row
     per sample. dt: (N,) seconds into each sample (see :func:`time_steps`).
 
@@ -45,18 +46,26 @@ def run_log(
     aid_par (S, N_AID_PARAMS) and aid_st (S, N_AID_STATE) each stream's parameters and
     state, carried from one call to the next like x, P and aux.
 
-    A run that cannot carry the states beyond [dtheta, db] (esekf.kernel.cov.may_extend)
-    goes through the plain filter's copy of the loop, the other through the general one;
-    both are compiled from the one source, and give the same numbers on a run without
-    those states (tests/test_kernel_plain.py).
+    It calls one of two compiled copies of the loop (esekf.kernel.extend.copy_for): the
+    plain filter's (:func:`run_log_plain`) for a run that cannot carry the states beyond
+    [dtheta, db], the general one (:func:`run_log_general`) for any other. Both are compiled
+    from the one source and give the same numbers on a run without those states
+    (tests/test_kernel_plain.py). esekf.native.entry("run_log") makes the same choice.
     """
-    # two calls with a constant each: two copies of the loop, each compiled for its case
-    if may_extend(p, aux):
-        _run(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out,
-             cov_out, aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, True)  # fmt: skip
-    else:
-        _run(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out,
-             cov_out, aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, False)  # fmt: skip
+    copy = run_log_general if copy_for(p, aux) == COPIES[1] else run_log_plain
+    copy(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
+         aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out)  # fmt: skip
+
+
+@entry
+def run_log_plain(
+    dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
+    aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out,
+):  # fmt: skip
+    """:func:`run_log` for a run that cannot carry the extra states: the loop compiled with
+    them known to be off."""
+    _run(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
+         aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, False)  # fmt: skip
 
 
 @entry
@@ -64,8 +73,8 @@ def run_log_general(
     dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
     aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out,
 ):  # fmt: skip
-    """:func:`run_log` always through the general loop, the one that may carry the extra
-    states: what the plain loop is tested against."""
+    """:func:`run_log` through the general loop, the one that may carry the extra states
+    (any run may take it: the plain loop is tested against it)."""
     _run(dt, gyr, acc, mag, mag_new, p, x, P, aux, rec, q_out, b_out, var_out, rec_out, flags_out, cov_out,
          aid_idx, aid_sid, aid_q, aid_par, aid_st, aid_out, True)  # fmt: skip
 
@@ -87,14 +96,12 @@ def _run(
         j1 = j0
         while j1 < m and aid_idx[j1] <= i:
             j1 += 1
+        mag_i = (mag[i, 0], mag[i, 1], mag[i, 2]) if have_mag else (0.0, 0.0, 0.0)
+        has = mag_new[i] if have_mag else False
+        # one call site: the step is inlined, and each call site is a copy for numba to compile
         # the step records straight into its output row (copied into rec once, at the end)
-        if have_mag:
-            mag_i = (mag[i, 0], mag[i, 1], mag[i, 2])
-            f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, mag_i, mag_new[i], dt[i],
-                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
-        else:
-            f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, (0.0, 0.0, 0.0), False, dt[i],
-                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
+        f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, mag_i, has, dt[i],
+                 aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
         j0 = j1
         q = reported_q(x, aux, p)
         for j in range(4):

@@ -104,7 +104,7 @@ def field_rows(R, p, mag, nm, mw, d, vector, offset):
 
 
 @kernel
-def _offset_observable(x, aux, p, dt_mag):
+def _offset_observable(R, aux, p, dt_mag):
     """Whether the offset may be learned: once the Earth field's unit direction, as the
     attitude estimate puts it in the body frame, has turned enough that its running mean
     (over mag_ref_tau) falls short of unit length by mag_offset_coverage. A heading error
@@ -118,7 +118,6 @@ def _offset_observable(x, aux, p, dt_mag):
     if not (need > 0.0):
         aux[L.A_MO_LEARN] = 1.0
         return True
-    R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     d = aux[L.A_MREF_DIP] if aux[L.A_MREF_N] > 0.5 else 0.0
     u = m3.mtv(R, (0.0, math.cos(d), -math.sin(d)))
     n = aux[L.A_MO_DIR_N] + 1.0
@@ -136,7 +135,8 @@ def _offset_observable(x, aux, p, dt_mag):
 @kernel
 def _iron(x, Pb, aux, p, mag, dt_mag):
     """The online hard-iron estimate (esekf.kernel.hardiron) fed with this raw sample and
-    applied: (field to use, its relative variance across up, flags, P). When an offset is
+    applied: (field to use, its relative variance across up, flags, P, R_wb of the
+    attitude after it). When an offset is
     first applied the disturbance reference is rebuilt from the corrected field and the
     heading is taken from it (see below); later the trust may lapse and return, but an
     offset stays applied, so the heading and reference are not taken again."""
@@ -145,7 +145,7 @@ def _iron(x, Pb, aux, p, mag, dt_mag):
     first = not (aux[L.A_HI_LAST_V] > 0.0)
     state, mc, v = iron_correct(aux, p, mag, (R[6], R[7], R[8]))
     if state == 1:
-        return mag, 0.0, 0, Pb
+        return mag, 0.0, 0, Pb, R
     if first:
         aux[L.A_MREF_N] = 0.0
         # the heading so far came from the biased field (or from the gyro since), which a
@@ -161,7 +161,8 @@ def _iron(x, Pb, aux, p, mag, dt_mag):
         for i in range(4):
             x[L.X_Q + i] = q[i]
         Pb = cov.add_axis_var(Pb, u, d * d)
-    return mc, v, L.F_MAG_IRON, Pb
+        R = r_wb(q, p[L.P_JPL] > 0.5)
+    return mc, v, L.F_MAG_IRON, Pb, R
 
 
 @kernel
@@ -188,9 +189,12 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
     aux[L.A_MAG_T] = 0.0
     flags = 0
     iron_var = 0.0  # relative variance of the applied hard-iron estimate across up
+    # the attitude's matrix, taken once: nothing below changes the attitude
     if p[L.P_MAG_IRON_TAU] > 0.0 and not (p[L.P_MAG_OFFSET_SIGMA] > 0.0):
         # the offset's error states, when configured, take the hard iron instead
-        mag, iron_var, flags, Pb = _iron(x, Pb, aux, p, mag, dt_mag)
+        mag, iron_var, flags, Pb, R = _iron(x, Pb, aux, p, mag, dt_mag)
+    else:
+        R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     offset = p[L.P_MAG_OFFSET_SIGMA] > 0.0
     slack = 0.0  # departure of the corrected field the offset's uncertainty explains (relative)
     if offset:
@@ -204,10 +208,9 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
             return L.F_MAG_BAD, Pb
         Poo = Pb[5]
         slack = 3.0 * math.sqrt(max(Poo[0], Poo[4], Poo[8]) / m3.dot(mag, mag))
-        offset = _offset_observable(x, aux, p, dt_mag)
+        offset = _offset_observable(R, aux, p, dt_mag)
     if p[L.P_MAG_DELAY] != 0.0:
         mag = _undelay(mag, x, aux, p[L.P_MAG_DELAY])
-    R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     nm = math.sqrt(m3.dot(mag, mag))
     inm = 1.0 / nm
     mw = m3.mv(R, mag)

@@ -158,7 +158,7 @@ def step(x, P, aux, rec, p, gyr, acc, mag, has_mag, dt, aid_sid, aid_q, aid_par,
     The first call initialises from the sample instead (its aiding measurements are not
     applied). gyr, acc, mag are 3-tuples; has_mag: a fresh magnetometer sample arrived with
     this IMU sample. P is loaded once and stored once; in between it lives in registers.
-    ext: the run may carry the states beyond [dtheta, db] (esekf.kernel.cov.may_extend), a
+    ext: the run may carry the states beyond [dtheta, db] (esekf.kernel.extend.may_extend), a
     constant of the caller's loop, so that without them the compiled step is the plain
     filter's.
     """
