@@ -96,12 +96,14 @@ def _run(
         j1 = j0
         while j1 < m and aid_idx[j1] <= i:
             j1 += 1
-        mag_i = (mag[i, 0], mag[i, 1], mag[i, 2]) if have_mag else (0.0, 0.0, 0.0)
-        has = mag_new[i] if have_mag else False
-        # one call site: the step is inlined, and each call site is a copy for numba to compile
         # the step records straight into its output row (copied into rec once, at the end)
-        f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, mag_i, has, dt[i],
-                 aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
+        if have_mag:
+            mag_i = (mag[i, 0], mag[i, 1], mag[i, 2])
+            f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, mag_i, mag_new[i], dt[i],
+                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
+        else:
+            f = step(x, P, aux, rec_out[i], p, gyr_i, acc_i, (0.0, 0.0, 0.0), False, dt[i],
+                     aid_sid, aid_q, aid_par, aid_st, aid_out, j0, j1, ext)  # fmt: skip
         j0 = j1
         q = reported_q(x, aux, p)
         for j in range(4):
