@@ -117,3 +117,22 @@ def test_a_run_with_the_extra_states_takes_the_general_loop(sim, monkeypatch):
     taken.clear()
     run_filter(sim.log, FilterConfig())
     assert {n for n in taken if n.startswith("run_log")} == {"run_log_plain"}
+
+
+def test_loading_for_a_run_loads_the_copy_its_configuration_takes(monkeypatch):
+    """esekf.compiled.load (the compile notice's and the native build's list) names the copy
+    the run will take: the plain one for the defaults, the general one for extra states."""
+    from esekf import compiled
+    from esekf.kernel import loop
+
+    assert compiled._calls(False)[0][0] is loop.run_log_plain
+    assert compiled._calls(False, general=True)[0][0] is loop.run_log_general
+    monkeypatch.setenv(native.ENV, "0")
+    seen: list[bool] = []
+    monkeypatch.setattr(
+        compiled, "_calls", lambda smoother, csv=False, general=False: seen.append(general) or []
+    )
+    compiled.load(enabled=False)
+    compiled.load(enabled=False, config=FilterConfig(gyr_scale_sigma=0.01))
+    compiled.load(enabled=False, config=FilterConfig(mag_offset_sigma=0.5))
+    assert seen == [False, True, True]
