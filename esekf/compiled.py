@@ -103,7 +103,7 @@ def _calls(smoother: bool, csv: bool = False, general: bool = False) -> list[tup
         run_log_plain,
         run_log_recording,
         store_records,
-    )  # fmt: skip
+    )
 
     p = FilterConfig().to_params()
     x, P, aux, rec = new_state(p)
@@ -113,9 +113,9 @@ def _calls(smoother: bool, csv: bool = False, general: bool = False) -> list[tup
 
     inputs = (z(), z(3), z(3), z(3), z(dtype=np.bool_), p, x, P, aux, rec)
     recs, flags = z(layout.N_REC), z(dtype=np.uint32)
+    loop = run_log_general if general else run_log_plain
     calls: list[tuple[object, tuple]] = [
-        (run_log_general if general else run_log_plain, (*inputs, z(4), z(3), z(6), recs, flags, z(6, 6),
-                                                          *no_aids())),
+        (loop, (*inputs, z(4), z(3), z(6), recs, flags, z(6, 6), *no_aids())),
         (store_records, (recs, z(2), z(), z(), z(2), z(), z(), z(), z(3), z(3))),
     ]
     if smoother:

@@ -6,9 +6,9 @@ state and the covariance, 1 plus the rest detector / zero-rate update, 2 plus th
 accelerometer update, 3 plus the magnetometer update (the whole step but aiding), 4 the
 whole step with the per-sample output writes of esekf.kernel.loop.run_log. The differences
 between stages are the parts' costs, for the defaults and for the gyro scale's states (which
-run the general code); configuration variants (no accelerometer low-pass,
-imu_delay, mag_delay, no hard-iron fit, JPL, global error) are timed the same way. Interleaved rounds, CPU
-time, median per stage.
+run the general code); configuration variants (no accelerometer low-pass, imu_delay,
+mag_delay, no hard-iron fit, JPL, global error) are timed the same way. Interleaved rounds,
+CPU time, median per stage.
 
     python scripts/profile_kernel.py [--samples N] [--repeat R]
 """

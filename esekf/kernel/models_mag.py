@@ -136,10 +136,10 @@ def _offset_observable(R, aux, p, dt_mag):
 def _iron(x, Pb, aux, p, mag, dt_mag):
     """The online hard-iron estimate (esekf.kernel.hardiron) fed with this raw sample and
     applied: (field to use, its relative variance across up, flags, P, R_wb of the
-    attitude after it). When an offset is
-    first applied the disturbance reference is rebuilt from the corrected field and the
-    heading is taken from it (see below); later the trust may lapse and return, but an
-    offset stays applied, so the heading and reference are not taken again."""
+    attitude after it). When an offset is first applied the disturbance reference is rebuilt
+    from the corrected field and the heading is taken from it (see below); later the trust
+    may lapse and return, but an offset stays applied, so the heading and reference are not
+    taken again."""
     iron_feed(aux, p, mag, dt_mag)
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     first = not (aux[L.A_HI_LAST_V] > 0.0)
