@@ -36,6 +36,15 @@ def cli_env() -> dict[str, str]:
     return env
 
 
+def sigint_as_a_terminal_gives_it() -> None:
+    """For ``Popen(preexec_fn=...)``: SIGINT back to its default action in the child, so
+    that Python installs its KeyboardInterrupt handler there. A shell starts background jobs
+    with SIGINT ignored, and a child inherits that; Ctrl-C tests would then test nothing."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def run_cli(args: list[str], cwd: Path, timeout: float = 120.0) -> subprocess.CompletedProcess:
     """``esekf ARGS`` in a subprocess; stdout and stderr as text."""
     return subprocess.run(

@@ -12,6 +12,7 @@ import contextlib
 import os
 import resource
 import stat
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -206,35 +207,60 @@ def test_atomic_output_keeps_links_and_modes(tmp_path):
     assert _leftovers(tmp_path) == []
 
 
+# The real CLI in a real process, with one change: the mcap writer waits (interruptibly) after
+# its first 1000 messages, so that the signal lands while the temporary file is half written
+# however fast the machine is. Without the wait a fast write can finish and rename before the
+# signal arrives, and the process then exits 0 with the new file in place.
+_CLI_PAUSING_WRITER = [
+    sys.executable,
+    "-c",
+    "import sys, time\n"
+    "import mcap.writer as mw\n"
+    "real = mw.Writer.add_message\n"
+    "n = [0]\n"
+    "def pausing(self, *a, **k):\n"
+    "    n[0] += 1\n"
+    "    if n[0] == 1000:\n"
+    "        print('paused', file=sys.stderr, flush=True)\n"
+    "        time.sleep(120)\n"
+    "    return real(self, *a, **k)\n"
+    "mw.Writer.add_message = pausing\n"
+    "from esekf.cli import main\n"
+    "sys.exit(main())",
+]
+
+
 def test_ctrl_c_during_convert_keeps_the_old_file(tmp_path):
-    """A real SIGINT to a real process, sent once the new file has started to be written
-    (a temporary file appears, or, written in place, the old file changes)."""
+    """A real SIGINT to a real process, sent while the new file is being written: the old
+    file stays byte for byte, no temporary file is left, and the CLI says so with exit 130."""
     import signal
     import subprocess
-    import time
 
-    from cli_logs import CLI, cli_env
+    from cli_logs import cli_env, sigint_as_a_terminal_gives_it
 
-    log = write_csv(tmp_path / "big.csv", motion(n=60_000, seed=4))
+    log = write_csv(tmp_path / "big.csv", motion(n=5_000, seed=4))
     out = tmp_path / "out.mcap"
     out.write_bytes(OLD)
     p = subprocess.Popen(
-        [*CLI, "convert", str(log), str(out), "--compression", "none"],
-        cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [*_CLI_PAUSING_WRITER, "convert", str(log), str(out), "--compression", "none"],
+        cwd=tmp_path,
+        env=cli_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=sigint_as_a_terminal_gives_it,
     )
-
-    def writing() -> bool:
-        return bool(_leftovers(tmp_path)) or out.read_bytes() != OLD
-
     try:
-        deadline = time.monotonic() + 300
-        while not writing() and p.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert writing() and p.poll() is None, "the process ended before writing"
+        assert p.stderr is not None
+        first = p.stderr.readline()  # blocks until the writer pauses, or the process ends
+        assert first.strip() == "paused", first + p.communicate(timeout=60)[1]
+        assert _leftovers(tmp_path), "the writer pauses with no temporary file: it writes in place"
+        assert out.read_bytes() == OLD, "the old file changed before the write ended"
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()
+            p.wait()
     assert p.returncode == 130 and err.strip().splitlines()[-1] == "esekf: interrupted", err
     assert out.read_bytes() == OLD and _leftovers(tmp_path) == []

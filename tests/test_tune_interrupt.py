@@ -12,7 +12,7 @@ from pathlib import Path
 
 import optuna
 import pytest
-from cli_logs import CLI, cli_env, motion, write_csv
+from cli_logs import CLI, cli_env, motion, sigint_as_a_terminal_gives_it, write_csv
 
 from esekf.tune_storage import open_storage
 
@@ -71,6 +71,7 @@ def test_interrupting_two_jobs_ends_in_one_line_and_exit_130(kind, whom, tmp_pat
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group, as a shell gives a foreground job
+        preexec_fn=sigint_as_a_terminal_gives_it,
     )
     try:
         # interrupt only once both processes are running trials
