@@ -175,6 +175,21 @@ def _object_code(cf) -> bytes:
     return tm.emit_object(lib._final_module)
 
 
+# The compiled entry points of this process, by entry, dispatcher and argument types: the
+# minute of compiling is spent once per process however many times it builds (a build
+# refused by the C compiler, then one into another folder).
+_COMPILED: dict[tuple, tuple] = {}
+
+
+def _compiled(name: str, f: object, args: tuple) -> tuple[object, list, str | None, bytes]:
+    """_cfunc's cfunc, argument specs and result type, and the cfunc's object code."""
+    k = (name, id(f), native.key(), tuple(_spec(a) for a in args))
+    if k not in _COMPILED:
+        cf, spec, ret = _cfunc(name, f, args)
+        _COMPILED[k] = (cf, spec, ret, _object_code(cf))
+    return _COMPILED[k]
+
+
 def _compiler() -> str | None:
     return shutil.which(os.environ.get("CC") or "cc")
 
@@ -211,9 +226,9 @@ def build(k: str | None = None) -> Path | None:
             work = Path(tmp)
             entries, objects = {}, []
             for name, (f, args) in sample_calls().items():
-                cf, spec, ret = _cfunc(name, f, args)
+                cf, spec, ret, code = _compiled(name, f, args)
                 obj = work / f"{name}.o"
-                obj.write_bytes(_object_code(cf))
+                obj.write_bytes(code)
                 objects.append(str(obj))
                 entries[name] = {"symbol": cf.native_name, "args": spec, "ret": ret}
             c = work / "runtime.c"

@@ -13,7 +13,6 @@ import re
 import shutil
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -21,15 +20,19 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 DIRECT = re.compile(r"\bnjit\b|cache\s*=\s*True|numba\.jit\b")
 
+# mag_delay._integrate inlines rot.py's qmul_h: the smallest compiled function (a second to
+# compile, where the filter's loop takes a minute) that holds another file's code. Every
+# compiled function carries the same stamp (the test below), the loop's included.
 PROBE = """
 import json, sys
+import numpy as np
 import esekf
-from esekf.run import run_filter
-from esekf.simulate import SimConfig, simulate
+from esekf.mag_delay import _integrate
 
 assert esekf.__file__.startswith(sys.argv[1]), esekf.__file__
-sim = simulate(SimConfig(duration_s=8.0, rate_hz=100.0, seed=2))
-print(json.dumps(run_filter(sim.log).q_wb[-1].tolist()))
+k = np.arange(400.0)[:, None]
+gyr = np.hstack([np.sin(0.05 * k), np.cos(0.03 * k), 0.5 * np.sin(0.02 * k + 1.0)])
+print(json.dumps(_integrate(gyr, np.full(400, 0.01)).tolist()[-1]))
 """
 
 
@@ -62,19 +65,16 @@ def test_editing_an_inlined_file_recompiles_with_a_warm_cache(tmp_path):
     tree = _copy_package(tmp_path / "tree")
     warm = tmp_path / "warm"
     before = _final_attitude(tree, warm)
-    assert list(warm.rglob("loop.run_log_plain-*.nbi")), "the first run wrote no cache for the loop"
-    # Hamilton's product with JPL's cross term on x: rot.py is inlined into loop.py's
-    # run_log_plain, whose own file does not change.
+    assert list(warm.rglob("mag_delay._integrate-*.nbi")), "the first run wrote no cache"
+    # Hamilton's product with JPL's cross term on x: rot.py is inlined into mag_delay.py's
+    # _integrate, whose own file does not change.
     _edit(
         tree / "esekf/kernel/rot.py",
         "pw * qx + px * qw + py * qz - pz * qy,",
         "pw * qx + px * qw - py * qz + pz * qy,",
     )
-    # the two compilations run side by side: each is a minute of one CPU
-    with ThreadPoolExecutor(2) as pool:
-        warm_run = pool.submit(_final_attitude, tree, warm)
-        fresh_run = pool.submit(_final_attitude, tree, tmp_path / "fresh")
-        after_warm, after_fresh = warm_run.result(), fresh_run.result()
+    after_warm = _final_attitude(tree, warm)
+    after_fresh = _final_attitude(tree, tmp_path / "fresh")
     assert after_warm == after_fresh  # the same compiled code: bit-identical
     assert after_warm != before
 
