@@ -98,3 +98,37 @@ def test_jittered_stamps_and_a_change_of_rate_are_not_dropped_samples():
     tn2 = _nominal_after(log.t_ns[keep], log.gyr_b[keep], log.acc_b[keep])
     t2 = (log.t_ns[keep] - log.t_ns[0]) * 1e-9
     np.testing.assert_allclose(tn2[t2 > t2[half] + 5.0], 1.0 / 100.0, rtol=0.02)
+
+
+# slow hand-held motion, one linear acceleration of 4 m/s^2 (0.4 g) for 2 s
+ACCELERATED = SimConfig(duration_s=30.0, rate_hz=200.0, rest_start_s=2.0, rest_end_s=0.0, max_rate=1.2,
+                        rate_bandwidth_hz=0.35, lin_acc_episodes=1, lin_acc_amplitude=4.0)  # fmt: skip
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known defect: after dropped samples the accelerometer's low-pass restarts from one raw "
+    "sample (linear acceleration and all) while the attitude's variance is that of the gap "
+    "(GAP_RATE), so the update takes the acceleration for tilt; see docs/benchmarks.md",
+)
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_stretch_dropped_during_a_linear_acceleration_leaves_the_tilt_alone(seed):
+    """DROP_S of samples lost while the body accelerates hardest. The step across them
+    integrates the trapezoid of its two samples, which over a slow turn errs by 1-2 deg; the
+    one raw sample after the stretch holds the acceleration, a tilt of atan(4 / 9.81) = 22
+    deg. 6D, with the defaults: over the second after the stretch the inclination error
+    must stay within 3 deg of the same filter's on the whole log."""
+    sim = simulate(replace(ACCELERATED, seed=seed))
+    t = sim.log.t_s
+    peak = float(t[np.argmax(np.linalg.norm(sim.lin_acc_w, axis=1))])
+    keep = ~((t >= peak - DROP_S / 2) & (t < peak + DROP_S / 2))
+    k = int(np.argmax(~keep))  # the first sample lost: the kept rows from t[k] on follow the stretch
+    cfg = FilterConfig(use_mag=False)
+    log = sim.log
+    whole = run_arrays(log.t_ns, log.gyr_b, log.acc_b, None, None, cfg)
+    cut = run_arrays(log.t_ns[keep], log.gyr_b[keep], log.acc_b[keep], None, None, cfg)
+    after = (t[keep] >= t[k]) & (t[keep] < t[k] + 1.0)
+    incl_cut = error_angles_deg(cut.q_wb, sim.q_wb[keep])[2][after]
+    sel = (t >= t[k]) & (t < t[k] + 1.0)
+    incl_whole = error_angles_deg(whole.q_wb, sim.q_wb)[2][sel]
+    assert incl_cut.max() < incl_whole.max() + 3.0, (incl_cut.max(), incl_whole.max())
