@@ -1,6 +1,7 @@
 """Steps that dropped samples (a recorder losing a stretch of the log): the attitude's
-uncertainty grows by the rotation no sample saw (esekf.kernel.predict._missed_time), so the
-filter's stated covariance covers the error it made across the stretch and the
+uncertainty grows by what the trapezoid over the stretch can have missed
+(esekf.kernel.predict), so the filter's stated covariance covers the error it made across
+the stretch, without being far wider than it, and the
 accelerometer puts the tilt right within seconds; regular, jittered stamps and a recorder
 that changes its rate are not taken for dropped samples.
 
@@ -65,6 +66,23 @@ def test_the_covariance_covers_the_rotation_the_dropped_samples_took():
     assert np.mean(nees) < chi2.ppf(0.999, 3 * RUNS) / RUNS, nees
 
 
+def test_over_a_slow_turn_the_covariance_is_not_far_wider_than_the_error():
+    """The same stretch lost in a slow turn (1.2 rad/s at most, 0.35 Hz): the trapezoid
+    then errs by a few degrees, and the variance added for the stretch follows the angular
+    accelerations seen before it. The NEES must stay above a quarter of the chi-square lower
+    bound (the std at most about twice too wide); a fixed rate uncertainty of 1 rad/s over
+    the stretch (17 deg) would put it near 0.1."""
+    slow = replace(MOVING, max_rate=1.2, rate_bandwidth_hz=0.35)
+    nees = []
+    for seed in range(RUNS):
+        sc = replace(slow, seed=seed)
+        r, q_true, k = _dropped(simulate(sc), matched(sc), blind_after=True, store_cov=True)
+        e = quatlib.Log(quatlib.product(quatlib.conjugate(r.q_wb[k]), q_true[k]))
+        nees.append(float(e @ np.linalg.solve(r.cov[k, :3, :3], e)))
+    lo, hi = chi2.ppf([0.001, 0.999], 3 * RUNS) / RUNS
+    assert lo / 4.0 < np.mean(nees) < hi, (np.mean(nees), nees)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_tilt_is_right_again_within_seconds_of_the_dropped_stretch(seed):
     """With the defaults: the inclination error 2-5 s after the stretch is back within 1.5 deg
@@ -107,9 +125,9 @@ ACCELERATED = SimConfig(duration_s=30.0, rate_hz=200.0, rest_start_s=2.0, rest_e
 
 @pytest.mark.xfail(
     strict=True,
-    reason="known defect: after dropped samples the accelerometer's low-pass restarts from one raw "
-    "sample (linear acceleration and all) while the attitude's variance is that of the gap "
-    "(GAP_RATE), so the update takes the acceleration for tilt; see docs/benchmarks.md",
+    reason="known defect: after dropped samples the accelerometer's low-pass restarts from the raw "
+    "samples, which hold the acceleration, so the updates over the next second take it for tilt; "
+    "see docs/benchmarks.md",
 )
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_a_stretch_dropped_during_a_linear_acceleration_leaves_the_tilt_alone(seed):

@@ -130,6 +130,10 @@ AUX: tuple[tuple[str, int], ...] = (
     ("gsl_d2", 9),  # ... of the second
     ("gsl_t", 1),  # time since the slow low-pass (re)started (s); 0: not started
     ("gsl_due", 1),  # time since its last scale update (s)
+    # the gyro smoothed over RATE_SMOOTH_S and the running mean square of its angular
+    # acceleration ((rad/s^2)^2, over ANG_ACC_S), esekf.kernel.predict._track_ang_acc
+    ("gyr_smooth", 3),
+    ("ang_acc_ms", 1),
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

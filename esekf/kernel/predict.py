@@ -24,8 +24,13 @@ from esekf.kernel.state import EYE3, VAR_MAX_BIAS, VAR_MAX_THETA, ZERO33, gyr_sc
 
 GAP_RATE = 1.0  # rad/s, rate uncertainty assumed while no gyro data arrive (gaps)
 # A step longer than this many nominal periods lost samples: the rate over the missing time
-# is a guess (the mean of the step's two samples), uncertain by about GAP_RATE as over a gap
+# is a guess (the mean of the step's two samples), uncertain by what the angular
+# accelerations seen before it allow (_track_ang_acc)
 GAP_STEP = 1.5
+# s, the gyro's smoothing for its angular acceleration: a white noise density n leaves
+# about n / sqrt(2 T) / T of rad/s^2 in it (0.03 at 5e-4 rad/s/sqrt(Hz))
+RATE_SMOOTH_S = 0.05
+ANG_ACC_S = 1.0  # s, the time over which its mean square is kept
 DT_NOM_GAIN = 0.01  # weight of each step in the running nominal period
 
 
@@ -76,9 +81,10 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     (global); Q's blocks are the first-order integrals of the white gyro noise and the bias
     random walk over dt (including the dt^3/3 and dt^2/2 terms that couple them). A step
     that dropped samples (longer than GAP_STEP nominal periods) integrates the mean of its
-    two samples, and the attitude's noise gains ((GAP_RATE + |w_end - w_start| / 2) m)^2 for
-    the time m no sample covers: the rotation then is known only as well as a gap's (and
-    the accelerometer's low-pass, turned by the same guess, restarts: esekf.kernel.models_acc).
+    two samples (the trapezoid), and the attitude's noise gains the trapezoid's error over
+    the time m no sample covers, (m^2 / 6 a)^2 with a the rms angular acceleration seen
+    before (_track_ang_acc); the accelerometer's low-pass, turned by the same guess, restarts
+    (esekf.kernel.models_acc).
     """
     flags = 0
     g0, g1, g2 = gyr[0], gyr[1], gyr[2]
@@ -120,19 +126,27 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         if sc:
             Pkk = m3.add_diag(Pkk, q_kk)
         aux[L.A_DT_MISSED] = dt
+        _restart_ang_acc(aux, gyr)
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
               Ptk, Pbk, Pkk, Pok, ext)  # fmt: skip
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
+    first = aux[L.A_DT_NOM] <= 0.0
     missed = _missed_time(aux, dt)
     aux[L.A_DT_MISSED] = missed
     q_gap = 0.0
     if missed > 0.0:
         # samples were dropped: the rate between the step's two samples (trapezoid), not the
-        # last one held; what it did in between is unknown by GAP_RATE plus half its change
-        d0, d1, d2 = g0 - h0, g1 - h1, g2 - h2
-        g0, g1, g2 = g0 - 0.5 * d0, g1 - 0.5 * d1, g2 - 0.5 * d2
-        q_gap = ((GAP_RATE + 0.5 * math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)) * missed) ** 2
+        # last one held. The trapezoid is exact for a rate that changes linearly; its error
+        # over m is m^3 / 12 times the rate's second derivative, about m^2 / 12 times the
+        # change of angular acceleration across the stretch, taken as twice its rms before
+        g0, g1, g2 = 0.5 * (g0 + h0), 0.5 * (g1 + h1), 0.5 * (g2 + h2)
+        q_gap = missed**4 / 36.0 * aux[L.A_ANG_ACC_MS]
+        _restart_ang_acc(aux, gyr)
+    elif first:
+        _restart_ang_acc(aux, gyr)
+    else:
+        _track_ang_acc(aux, gyr, dt)
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
     if sc:
         # its own path, so that the filter without the scale's states keeps its arithmetic
@@ -181,6 +195,32 @@ def _predict_scaled(x, Pb, aux, p, dt, flags, u, ng2, nb2, q_bb, q_oo, off, var_
         scale_teach.transport(aux, m3.t(rotmat_h(dq)) if p[L.P_GLOBAL] > 0.5 else A, u, dt)
     flags, P1 = _finish(x, P1, aux, p, q, dq, A, flags, off, var_off, True, var_sc)
     return flags, P1, A, B, P6
+
+
+@kernel
+def _track_ang_acc(aux, gyr, dt):
+    """The gyro smoothed over RATE_SMOOTH_S (one stage) and the running mean square, over
+    ANG_ACC_S, of the smoothed rate's derivative (w - w_s) / RATE_SMOOTH_S: the angular
+    accelerations the body shows, with the gyro's white noise averaged out of them."""
+    if not (math.isfinite(gyr[0]) and math.isfinite(gyr[1]) and math.isfinite(gyr[2])):
+        return
+    a = min(1.0, dt * (1.0 / RATE_SMOOTH_S))
+    ms = 0.0
+    for i in range(3):
+        d = gyr[i] - aux[L.A_GYR_SMOOTH + i]
+        aux[L.A_GYR_SMOOTH + i] += a * d
+        ms += d * d
+    ms *= 1.0 / (RATE_SMOOTH_S * RATE_SMOOTH_S)
+    aux[L.A_ANG_ACC_MS] += min(1.0, dt * (1.0 / ANG_ACC_S)) * (ms - aux[L.A_ANG_ACC_MS])
+
+
+@kernel
+def _restart_ang_acc(aux, gyr):
+    """The smoothing restarted from this sample (the first, or the first after a stretch no
+    sample covered); the mean square keeps what was seen before."""
+    if math.isfinite(gyr[0]) and math.isfinite(gyr[1]) and math.isfinite(gyr[2]):
+        for i in range(3):
+            aux[L.A_GYR_SMOOTH + i] = gyr[i]
 
 
 @kernel
