@@ -126,7 +126,8 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         if sc:
             Pkk = m3.add_diag(Pkk, q_kk)
         aux[L.A_DT_MISSED] = dt
-        _restart_ang_acc(aux, gyr)
+        if not flags & L.F_GYR_BAD:
+            _restart_ang_acc(aux, g0, g1, g2)
         Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
               Ptk, Pbk, Pkk, Pok, ext)  # fmt: skip
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
@@ -134,6 +135,11 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     first = aux[L.A_DT_NOM] <= 0.0
     missed = _missed_time(aux, dt)
     aux[L.A_DT_MISSED] = missed
+    if not flags & L.F_GYR_BAD:
+        if missed > 0.0 or first:
+            _restart_ang_acc(aux, g0, g1, g2)
+        else:
+            _track_ang_acc(aux, g0, g1, g2, dt)
     q_gap = 0.0
     if missed > 0.0:
         # samples were dropped: the rate between the step's two samples (trapezoid), not the
@@ -142,11 +148,6 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         # change of angular acceleration across the stretch, taken as twice its rms before
         g0, g1, g2 = 0.5 * (g0 + h0), 0.5 * (g1 + h1), 0.5 * (g2 + h2)
         q_gap = missed**4 / 36.0 * aux[L.A_ANG_ACC_MS]
-        _restart_ang_acc(aux, gyr)
-    elif first:
-        _restart_ang_acc(aux, gyr)
-    else:
-        _track_ang_acc(aux, gyr, dt)
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
     if sc:
         # its own path, so that the filter without the scale's states keeps its arithmetic
@@ -198,16 +199,15 @@ def _predict_scaled(x, Pb, aux, p, dt, flags, u, ng2, nb2, q_bb, q_oo, off, var_
 
 
 @kernel
-def _track_ang_acc(aux, gyr, dt):
-    """The gyro smoothed over RATE_SMOOTH_S (one stage) and the running mean square, over
-    ANG_ACC_S, of the smoothed rate's derivative (w - w_s) / RATE_SMOOTH_S: the angular
-    accelerations the body shows, with the gyro's white noise averaged out of them."""
-    if not (math.isfinite(gyr[0]) and math.isfinite(gyr[1]) and math.isfinite(gyr[2])):
-        return
+def _track_ang_acc(aux, g0, g1, g2, dt):
+    """The gyro (a finite sample) smoothed over RATE_SMOOTH_S (one stage) and the running
+    mean square, over ANG_ACC_S, of the smoothed rate's derivative (w - w_s) /
+    RATE_SMOOTH_S: the angular accelerations the body shows, with the gyro's white noise
+    averaged out of them."""
     a = min(1.0, dt * (1.0 / RATE_SMOOTH_S))
     ms = 0.0
-    for i in range(3):
-        d = gyr[i] - aux[L.A_GYR_SMOOTH + i]
+    for i, g in enumerate((g0, g1, g2)):
+        d = g - aux[L.A_GYR_SMOOTH + i]
         aux[L.A_GYR_SMOOTH + i] += a * d
         ms += d * d
     ms *= 1.0 / (RATE_SMOOTH_S * RATE_SMOOTH_S)
@@ -215,12 +215,12 @@ def _track_ang_acc(aux, gyr, dt):
 
 
 @kernel
-def _restart_ang_acc(aux, gyr):
-    """The smoothing restarted from this sample (the first, or the first after a stretch no
-    sample covered); the mean square keeps what was seen before."""
-    if math.isfinite(gyr[0]) and math.isfinite(gyr[1]) and math.isfinite(gyr[2]):
-        for i in range(3):
-            aux[L.A_GYR_SMOOTH + i] = gyr[i]
+def _restart_ang_acc(aux, g0, g1, g2):
+    """The smoothing restarted from this (finite) sample: the first, or the first after a
+    stretch no sample covered; the mean square keeps what was seen before."""
+    aux[L.A_GYR_SMOOTH] = g0
+    aux[L.A_GYR_SMOOTH + 1] = g1
+    aux[L.A_GYR_SMOOTH + 2] = g2
 
 
 @kernel
