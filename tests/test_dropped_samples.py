@@ -22,6 +22,7 @@ import quatlib
 from esekf.config import FilterConfig
 from esekf.filter import Eskf
 from esekf.kernel import layout as L
+from esekf.kernel.predict import GAP_RATE
 from esekf.metrics import error_angles_deg
 from esekf.run import run_arrays
 from esekf.simulate import SimConfig, simulate
@@ -118,24 +119,70 @@ def test_jittered_stamps_and_a_change_of_rate_are_not_dropped_samples():
     np.testing.assert_allclose(tn2[t2 > t2[half] + 5.0], 1.0 / 100.0, rtol=0.02)
 
 
+def _low_pass_after_a_lost_stretch(rate_of_t, lost_s: float) -> np.ndarray:
+    """The accelerometer's low-pass (body frame, its output stage) after the first sample
+    that follows lost_s of samples no gyro sample covered, at 200 Hz, 6D. Gravity lies along
+    body z throughout (the turn is about z) and only that first sample holds a linear
+    acceleration of 3 m/s^2 along body x."""
+    f = Eskf(FilterConfig(use_mag=False))
+    dt = 1.0 / 200.0
+    g = np.array([0.0, 0.0, 9.81])
+    for i in range(2000):
+        f.step(dt if i else 0.0, rate_of_t(i * dt), g, None)
+    t = 2000 * dt + lost_s
+    f.step(dt + lost_s, rate_of_t(t), g + np.array([3.0, 0.0, 0.0]), None)
+    return f._aux[L.A_ALPI2 : L.A_ALPI2 + 3].copy()
+
+
+def test_after_a_stretch_lost_in_a_steady_turn_the_low_pass_keeps_its_average():
+    """A constant rate: the trapezoid across the stretch is exact and the angular
+    accelerations seen before it are nil, so the low-pass, turned across it, is as good as
+    before; the raw sample after the stretch gets no more than its usual weight (the
+    two-stage low-pass's first step moves the output by far less than a tenth of it)."""
+    lp = _low_pass_after_a_lost_stretch(lambda t: np.array([0.0, 0.0, 0.5]), 0.3)
+    assert abs(lp[0]) < 0.1, lp
+    np.testing.assert_allclose(lp[2], 9.81, atol=0.01)
+
+
+def test_after_a_stretch_lost_in_fast_changing_turns_or_a_gap_the_low_pass_restarts():
+    """The rate swinging by 4 rad/s at 2 Hz: the guessed turn across 0.3 s is poor, and the
+    low-pass takes nearly all of the raw sample (at least nine tenths of its acceleration).
+    Across a gap longer than max_dt the attitude is kept, not turned, and taken as unsure by
+    GAP_RATE over the gap: the raw sample's weight is that variance's share, g^2 v / (g^2 v +
+    acc_noise^2), and the sample stands for no time of its own beyond it."""
+    swing = lambda t: np.array([4.0 * np.sin(2 * np.pi * 2.0 * t), 0.0, 0.0])  # noqa: E731
+    lp = _low_pass_after_a_lost_stretch(swing, 0.3)
+    assert lp[0] > 2.7, lp
+    lp = _low_pass_after_a_lost_stretch(lambda t: np.array([0.0, 0.0, 0.5]), 0.6)
+    v = (GAP_RATE * (0.6 + 1.0 / 200.0)) ** 2 * 9.81**2
+    w = v / (v + FilterConfig().acc_noise ** 2)
+    np.testing.assert_allclose(lp, [3.0 * w, 0.0, 9.81], rtol=1e-9)
+
+
 # slow hand-held motion, one linear acceleration of 4 m/s^2 (0.4 g) for 2 s
 ACCELERATED = SimConfig(duration_s=30.0, rate_hz=200.0, rest_start_s=2.0, rest_end_s=0.0, max_rate=1.2,
                         rate_bandwidth_hz=0.35, lin_acc_episodes=1, lin_acc_amplitude=4.0)  # fmt: skip
 
 
-@pytest.mark.xfail(
+STILL_TAKEN_FOR_TILT = pytest.mark.xfail(
     strict=True,
-    reason="known defect: after dropped samples the accelerometer's low-pass restarts from the raw "
-    "samples, which hold the acceleration, so the updates over the next second take it for tilt; "
-    "see docs/benchmarks.md",
+    reason="known defect: after the stretch the filter, rightly unsure of its tilt, takes the "
+    "acceleration its low-pass already held before the stretch for tilt, 3-8 deg over the next "
+    "second; see docs/benchmarks.md",
 )
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+
+
+@pytest.mark.parametrize(
+    "seed", [pytest.param(0, marks=STILL_TAKEN_FOR_TILT), pytest.param(1, marks=STILL_TAKEN_FOR_TILT), 2,
+             pytest.param(3, marks=STILL_TAKEN_FOR_TILT)],
+)  # fmt: skip
 def test_a_stretch_dropped_during_a_linear_acceleration_leaves_the_tilt_alone(seed):
     """DROP_S of samples lost while the body accelerates hardest. The step across them
     integrates the trapezoid of its two samples, which over a slow turn errs by 1-2 deg; the
     one raw sample after the stretch holds the acceleration, a tilt of atan(4 / 9.81) = 22
-    deg. 6D, with the defaults: over the second after the stretch the inclination error
-    must stay within 3 deg of the same filter's on the whole log."""
+    deg, and the low-pass, turned across the stretch by that good guess, takes little of it.
+    6D, with the defaults: over the second after the stretch the inclination error must stay
+    within 3 deg of the same filter's on the whole log."""
     sim = simulate(replace(ACCELERATED, seed=seed))
     t = sim.log.t_s
     peak = float(t[np.argmax(np.linalg.norm(sim.lin_acc_w, axis=1))])

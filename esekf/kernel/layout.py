@@ -119,6 +119,8 @@ AUX: tuple[tuple[str, int], ...] = (
     # (esekf.kernel.predict._missed_time); 0 before the first step
     ("dt_nom", 1),
     ("dt_missed", 1),  # the time no sample covered in the last step (s; dropped samples, a gap)
+    # the attitude variance that time added (rad^2 per axis; esekf.kernel.predict)
+    ("dt_missed_var", 1),
     # seconds of field since the fit's averaged residual (hi_z) was last beyond ROBUST_K^2
     ("hi_quiet_t", 1),
     # the relative variance across up of the offset when it was last trusted

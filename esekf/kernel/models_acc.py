@@ -116,6 +116,26 @@ def _teach_scale(x, Pb, aux, p):
 
 
 @kernel
+def _restart_lp(aux, p, acc, two):
+    """After samples no gyro sample covered: the low-pass's stages moved towards this raw
+    sample by the share of the error the stretch's guessed turn left in them. Both hold a
+    direction: the stages are off by the turn's error, g sqrt(v) per tilt axis for the
+    attitude variance v the stretch added (aux dt_missed_var), the raw sample by its linear
+    acceleration, about acc_noise. Their weighted mean gives the raw sample the weight
+    v g^2 / (v g^2 + acc_noise^2): all of it after a true gap or a stretch lost in fast,
+    changing turns, little after one lost in a steady turn, where the turned average is still
+    good and the raw sample may hold an acceleration."""
+    g = p[L.P_GRAVITY]
+    vt = aux[L.A_DT_MISSED_VAR] * g * g
+    sn2 = p[L.P_ACC_NOISE] ** 2
+    w = vt / (vt + sn2) if vt + sn2 > 0.0 else 1.0
+    for i in range(3):
+        aux[L.A_ALPI + i] += w * (acc[i] - aux[L.A_ALPI + i])
+        if two:
+            aux[L.A_ALPI2 + i] += w * (acc[i] - aux[L.A_ALPI2 + i])
+
+
+@kernel
 def acc_blocks(x, Pb, aux, rec, p, acc, dt):
     """Gravity-direction update from the accelerometer (specific force, +g up at rest).
 
@@ -137,18 +157,20 @@ def acc_blocks(x, Pb, aux, rec, p, acc, dt):
         Pb = _teach_scale(x, Pb, aux, p)
     tau = p[L.P_ACC_LP_TAU]
     if tau > 0.0:
-        # the averages are kept in the body frame and turned with it by each predict; over
-        # dropped samples that turn was a guess, so they restart from this sample
-        restart = aux[L.A_DT_MISSED] > 0.0
-        if p[L.P_ACC_LP_ORDER] > 1.5:
+        two = p[L.P_ACC_LP_ORDER] > 1.5
+        dt_lp = dt  # the time this sample stands for
+        if aux[L.A_DT_MISSED] > 0.0:
+            _restart_lp(aux, p, acc, two)
+            dt_lp = dt - aux[L.A_DT_MISSED]
+        if two:
             # two cascaded stages of tau/2: critically damped, 40 dB/decade above 1/tau
-            alpha = 1.0 if restart else min(1.0, 2.0 * dt / tau)
+            alpha = min(1.0, 2.0 * dt_lp / tau)
             for i in range(3):
                 aux[L.A_ALPI + i] += alpha * (acc[i] - aux[L.A_ALPI + i])
                 aux[L.A_ALPI2 + i] += alpha * (aux[L.A_ALPI + i] - aux[L.A_ALPI2 + i])
             acc = (aux[L.A_ALPI2], aux[L.A_ALPI2 + 1], aux[L.A_ALPI2 + 2])
         else:
-            alpha = 1.0 if restart else min(1.0, dt / tau)
+            alpha = min(1.0, dt_lp / tau)
             for i in range(3):
                 aux[L.A_ALPI + i] += alpha * (acc[i] - aux[L.A_ALPI + i])
             acc = (aux[L.A_ALPI], aux[L.A_ALPI + 1], aux[L.A_ALPI + 2])

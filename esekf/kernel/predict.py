@@ -83,8 +83,8 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
     that dropped samples (longer than GAP_STEP nominal periods) integrates the mean of its
     two samples (the trapezoid), and the attitude's noise gains the trapezoid's error over
     the time m no sample covers, (m^2 / 6 a)^2 with a the rms angular acceleration seen
-    before (_track_ang_acc); the accelerometer's low-pass, turned by the same guess, restarts
-    (esekf.kernel.models_acc).
+    before (_track_ang_acc), kept in aux dt_missed_var for the accelerometer's low-pass,
+    turned by the same guess (esekf.kernel.models_acc._restart_lp).
     """
     flags = 0
     g0, g1, g2 = gyr[0], gyr[1], gyr[2]
@@ -103,6 +103,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         noise_scale = 10.0  # a clipped rate is a lower bound: trust it far less
     if not (dt > 0.0) or not math.isfinite(dt):
         aux[L.A_DT_MISSED] = 0.0
+        aux[L.A_DT_MISSED_VAR] = 0.0
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
     aux[L.A_MAG_DT] += dt
     aux[L.A_CLOCK] += dt  # the aiding streams' gate timers run on it
@@ -126,9 +127,10 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         if sc:
             Pkk = m3.add_diag(Pkk, q_kk)
         aux[L.A_DT_MISSED] = dt
+        aux[L.A_DT_MISSED_VAR] = (GAP_RATE * dt) ** 2
         if not flags & L.F_GYR_BAD:
             _restart_ang_acc(aux, g0, g1, g2)
-        Pb = (m3.add_diag(Ptt, (GAP_RATE * dt) ** 2), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
+        Pb = (m3.add_diag(Ptt, aux[L.A_DT_MISSED_VAR]), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
               Ptk, Pbk, Pkk, Pok, ext)  # fmt: skip
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
@@ -148,6 +150,7 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         # change of angular acceleration across the stretch, taken as twice its rms before
         g0, g1, g2 = 0.5 * (g0 + h0), 0.5 * (g1 + h1), 0.5 * (g2 + h2)
         q_gap = missed**4 / 36.0 * aux[L.A_ANG_ACC_MS]
+    aux[L.A_DT_MISSED_VAR] = q_gap
     w0, w1, w2 = g0 - x[L.X_B], g1 - x[L.X_B + 1], g2 - x[L.X_B + 2]
     if sc:
         # its own path, so that the filter without the scale's states keeps its arithmetic
