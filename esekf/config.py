@@ -142,7 +142,9 @@ class FilterConfig:
     # rad, per-sample std of the field direction: 11 deg, for an uncompensated
     # magnetometer near electronics (its noise, residual iron, small disturbances)
     mag_noise: float = 0.2
-    mag_rate: float = 0.0  # Hz, magnetometer updates per second at most; 0: every new sample
+    # Hz, magnetometer updates per second at most, each on the mean of the samples since the
+    # last (turned forward over its lag); 0: every new sample
+    mag_rate: float = 0.0
     # relative departure of |m| from the reference marking a disturbance
     mag_norm_tol: float = 0.5
     # rad (6 deg), departure of the dip marking a disturbance

@@ -136,6 +136,11 @@ AUX: tuple[tuple[str, int], ...] = (
     # acceleration ((rad/s^2)^2, over ANG_ACC_S), esekf.kernel.predict._track_ang_acc
     ("gyr_smooth", 3),
     ("ang_acc_ms", 1),
+    # with mag_rate: the raw field samples since the last magnetometer update, summed (body
+    # frame, field units), their count and the sum of their times since that update (s)
+    ("mag_sum", 3),
+    ("mag_sum_n", 1),
+    ("mag_sum_t", 1),
 )
 
 # -- per-sample record written by each step (innovations and test statistics) ------------------

@@ -36,6 +36,7 @@ from esekf.kernel.state import finite3, state_q, up_axis
 
 CAND_TAU = 1.0  # s, smoothing of a candidate magnetic reference
 
+
 @kernel
 def mag_usable(mag):
     if not finite3(mag):
@@ -133,14 +134,39 @@ def _offset_observable(R, aux, p, dt_mag):
 
 
 @kernel
-def _iron(x, Pb, aux, p, mag, dt_mag):
-    """The online hard-iron estimate (esekf.kernel.hardiron) fed with this raw sample and
-    applied: (field to use, its relative variance across up, flags, P, R_wb of the
-    attitude after it). When an offset is first applied the disturbance reference is rebuilt
-    from the corrected field and the heading is taken from it (see below); later the trust
-    may lapse and return, but an offset stays applied, so the heading and reference are not
-    taken again."""
-    iron_feed(aux, p, mag, dt_mag)
+def _average(aux, p, mag, dt_mag):
+    """With mag_rate: this raw sample added to those since the last update; returns (their
+    mean, how long before now that mean was measured on average, whether an update is due).
+    The samples between two updates are averaged, not dropped, so that their white noise
+    still averages out. The body-frame mean of a turning body's field is, to first order in
+    the turn, the field at the samples' mean time, and the update turns it forward over
+    that lag as over mag_delay (:func:`_undelay`); a body-fixed offset averages exactly."""
+    for i in range(3):
+        aux[L.A_MAG_SUM + i] += mag[i]
+    aux[L.A_MAG_SUM_N] += 1.0
+    aux[L.A_MAG_SUM_T] += dt_mag
+    # due within a millionth of the period: stamps rounded to the nanosecond must not make a
+    # 400 Hz log's fourth sample miss a 100 Hz update
+    if dt_mag * p[L.P_MAG_RATE] < 1.0 - 1e-6:
+        return mag, 0.0, False
+    n = aux[L.A_MAG_SUM_N]
+    m = (aux[L.A_MAG_SUM] / n, aux[L.A_MAG_SUM + 1] / n, aux[L.A_MAG_SUM + 2] / n)
+    lag = dt_mag - aux[L.A_MAG_SUM_T] / n
+    for i in range(3):
+        aux[L.A_MAG_SUM + i] = 0.0
+    aux[L.A_MAG_SUM_N] = 0.0
+    aux[L.A_MAG_SUM_T] = 0.0
+    return m, lag, True
+
+
+@kernel
+def _iron(x, Pb, aux, p, mag):
+    """The online hard-iron estimate (esekf.kernel.hardiron), fed with the raw samples by
+    :func:`mag_blocks`, applied to the field mag: (field to use, its relative variance
+    across up, flags, P, R_wb of the attitude after it). When an offset is first applied the
+    disturbance reference is rebuilt from the corrected field and the heading is taken from
+    it (see below); later the trust may lapse and return, but an offset stays applied, so
+    the heading and reference are not taken again."""
     R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     first = not (aux[L.A_HI_LAST_V] > 0.0)
     state, mc, v = iron_correct(aux, p, mag, (R[6], R[7], R[8]))
@@ -181,18 +207,29 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
         return L.F_MAG_NONE, Pb
     if not mag_usable(mag):
         return L.F_MAG_BAD, Pb
-    aux[L.A_MAG_T] += aux[L.A_MAG_DT]
+    dt_s = aux[L.A_MAG_DT]  # time since the last sample
+    aux[L.A_MAG_T] += dt_s
     aux[L.A_MAG_DT] = 0.0
     dt_mag = aux[L.A_MAG_T]  # time since the last sample this update looked at
-    if p[L.P_MAG_RATE] > 0.0 and dt_mag * p[L.P_MAG_RATE] < 1.0:
-        return 0, Pb
-    aux[L.A_MAG_T] = 0.0
+    # the online hard-iron fit (unless the offset's error states take the hard iron)
+    iron = p[L.P_MAG_IRON_TAU] > 0.0 and not (p[L.P_MAG_OFFSET_SIGMA] > 0.0)
+    if iron:
+        iron_feed(aux, p, mag, dt_s)  # every raw sample teaches the fit
+    lag = 0.0  # how long ago the field used below was measured, on average (s)
+    if p[L.P_MAG_RATE] > 0.0:
+        mag, lag, due = _average(aux, p, mag, dt_mag)
+        if not due:
+            return 0, Pb
+        # the time beyond one period counts towards the next, so that jittered stamps keep
+        # the mean rate (as the accelerometer's acc_rate)
+        aux[L.A_MAG_T] = min(max(dt_mag - 1.0 / p[L.P_MAG_RATE], 0.0), 1.0 / p[L.P_MAG_RATE])
+    else:
+        aux[L.A_MAG_T] = 0.0
     flags = 0
     iron_var = 0.0  # relative variance of the applied hard-iron estimate across up
     # the attitude's matrix, taken once: nothing below changes the attitude
-    if p[L.P_MAG_IRON_TAU] > 0.0 and not (p[L.P_MAG_OFFSET_SIGMA] > 0.0):
-        # the offset's error states, when configured, take the hard iron instead
-        mag, iron_var, flags, Pb, R = _iron(x, Pb, aux, p, mag, dt_mag)
+    if iron:
+        mag, iron_var, flags, Pb, R = _iron(x, Pb, aux, p, mag)
     else:
         R = r_wb(state_q(x), p[L.P_JPL] > 0.5)
     offset = p[L.P_MAG_OFFSET_SIGMA] > 0.0
@@ -209,8 +246,8 @@ def mag_blocks(x, Pb, aux, rec, p, mag):
         Poo = Pb[5]
         slack = 3.0 * math.sqrt(max(Poo[0], Poo[4], Poo[8]) / m3.dot(mag, mag))
         offset = _offset_observable(R, aux, p, dt_mag)
-    if p[L.P_MAG_DELAY] != 0.0:
-        mag = _undelay(mag, x, aux, p[L.P_MAG_DELAY])
+    if p[L.P_MAG_DELAY] + lag != 0.0:
+        mag = _undelay(mag, x, aux, p[L.P_MAG_DELAY] + lag)
     nm = math.sqrt(m3.dot(mag, mag))
     inm = 1.0 / nm
     mw = m3.mv(R, mag)
