@@ -8,7 +8,7 @@ case: the median of the per-round ratios time(A) / time(B) (above 1: B is faster
 range and the load; and both against vqf's VQF.updateBatch of the same round (run by A's
 worker; vqf is the same in both).
 
-    python scripts/bench_ab.py TREE_A TREE_B [--samples N] [--repeat R]
+    python scripts/bench_ab.py TREE_A TREE_B [--samples N] [--repeat R] [--config FILE.toml]
 """
 
 from __future__ import annotations
@@ -31,11 +31,12 @@ sys.path.insert(0, {scripts!r})
 import numpy as np
 from bench_speed import load_data
 import peers
-from esekf.config import FilterConfig
+from esekf.config import FilterConfig, load_config
 from esekf.run import run_arrays
 log = load_data({n})
 g, a, m, t, rate = log.gyr_b, log.acc_b, log.mag_b, log.t_ns, log.rate_hz
-c9, c6 = FilterConfig(), FilterConfig(use_mag=False)
+c9 = load_config({config!r}) if {config!r} else FilterConfig()
+c6 = c9.with_overrides(use_mag=False)
 cases = {{
     "9D": lambda: run_arrays(t, g, a, m, None, c9),
     "6D": lambda: run_arrays(t, g, a, None, None, c6),
@@ -55,10 +56,10 @@ for line in sys.stdin:
 """
 
 
-def start(tree: Path, n: int) -> subprocess.Popen:
+def start(tree: Path, n: int, config: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     proc = subprocess.Popen(
-        [sys.executable, "-c", WORKER.format(scripts=str(SCRIPTS), n=n)],
+        [sys.executable, "-c", WORKER.format(scripts=str(SCRIPTS), n=n, config=config)],
         cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     line = proc.stdout.readline().strip()
@@ -79,8 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("tree_b", type=Path)
     ap.add_argument("--samples", type=int, default=200_000)
     ap.add_argument("--repeat", type=int, default=9)
+    ap.add_argument("--config", default="", help="both trees run this configuration (a TOML file or a "
+                    "profile name; its 6D case without the magnetometer) instead of the defaults")
     args = ap.parse_args(argv)
-    A, B = start(args.tree_a.resolve(), args.samples), start(args.tree_b.resolve(), args.samples)
+    cfg = str(Path(args.config).resolve()) if args.config and Path(args.config).exists() else args.config
+    A = start(args.tree_a.resolve(), args.samples, cfg)
+    B = start(args.tree_b.resolve(), args.samples, cfg)
     cases = ("9D", "6D", "9D JPL", "9D global")
     ratio: dict[str, list[float]] = {c: [] for c in cases}
     vs_vqf: dict[str, list[float]] = {f"{w} {c}": [] for w in "AB" for c in cases}
@@ -100,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
         p.stdin.close()
         p.wait()
     print(f"{args.samples} samples, {args.repeat} interleaved rounds, CPU time, one thread; "
-          f"load {load0:.1f} -> {load1:.1f} on {os.cpu_count()} CPUs")  # fmt: skip
+          f"load {load0:.1f} -> {load1:.1f} on {os.cpu_count()} CPUs"
+          + (f"; configuration {args.config}" if args.config else ""))  # fmt: skip
     print(f"{'case':10s} {'A/B time':>9s} {'(min..max)':>13s} {'A vs vqf':>9s} {'B vs vqf':>9s}")
     for c in cases:
         r = np.array(ratio[c])

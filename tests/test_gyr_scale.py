@@ -228,6 +228,43 @@ def test_schmidt_update_of_the_scale_is_the_dense_joseph_form():
     assert not np.allclose(_dense(Pb)[:3, 9:], P[:3, 9:])
 
 
+@pytest.mark.parametrize("kind", [update.ROWS1, update.ROWS2])
+@pytest.mark.parametrize(("mode", "cb", "ck"), [(0, 1.0, 1.0), (1, 1.0, 0.0), (2, 0.3, 0.5)])
+def test_the_rows_update_is_the_dense_joseph_form_for_its_gain(kind, mode, cb, ck):
+    """cov.rows_update (one or two rows, as outer-product pairs per block) against the dense
+    Joseph form (I - K H) P (I - K H)^T + K R K^T on all twelve states for the gain it
+    uses: the attitude rows projected about u (mode), the bias rows projected about ub and
+    scaled by cb, the offset's optimal, the scale's optimal times ck; and against
+    cov.full_update, the generic update of the same gain."""
+    P = _spd(12) * 1e-3
+    h1, h2 = _t(RNG.standard_normal(3)), _t(RNG.standard_normal(3))
+    o1, o2 = _t(RNG.standard_normal(3) * 0.02), _t(RNG.standard_normal(3) * 0.02)
+    u = _t(quatlib.normalize(np.r_[0.0, RNG.standard_normal(3)])[1:])
+    ub = _t(quatlib.normalize(np.r_[0.0, RNG.standard_normal(3)])[1:])
+    m = 1 if kind == update.ROWS1 else 2
+    y = _t(RNG.normal(0.0, 0.01, m)) + (0.0,) * (3 - m)
+    r = 2e-4
+    rows = update._rows(kind, h1, h2, o1, o2)
+    H = np.zeros((m, 12))
+    for i in range(m):
+        H[i, :3], H[i, 3:6], H[i, 6:9] = rows[i]
+    _, S, Si, M = update._stats_full(_blocks(P), rows, y, r)
+    gain = (u, mode, ub, mode, cb)
+    Pb, dx = cov.rows_update(_blocks(P), M, y, S, m, gain, ck)
+    K = P @ H.T @ np.linalg.inv(H @ P @ H.T + r * np.eye(m))
+    proj = {0: np.eye(3), 1: np.eye(3) - np.outer(u, u), 2: np.outer(u, u)}[mode]
+    proj_b = {0: np.eye(3), 1: np.eye(3) - np.outer(ub, ub), 2: np.outer(ub, ub)}[mode]
+    K[:3], K[3:6], K[9:] = proj @ K[:3], cb * proj_b @ K[3:6], ck * K[9:]
+    IKH = np.eye(12) - K @ H
+    np.testing.assert_allclose(_dense(Pb), IKH @ P @ IKH.T + r * K @ K.T, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(dx, K @ np.array(y[:m]), rtol=1e-9, atol=1e-15)
+    for blk in (0, 2, 5, 8):
+        assert np.array_equal(np.reshape(Pb[blk], (3, 3)), np.reshape(Pb[blk], (3, 3)).T)
+    Pf, dxf = cov.full_update(_blocks(P), M, y, S, Si, gain, ck)
+    np.testing.assert_allclose(_dense(Pb), _dense(Pf), rtol=1e-10, atol=1e-16)
+    np.testing.assert_allclose(dx, dxf, rtol=1e-10, atol=1e-16)
+
+
 def test_reset_turns_the_scale_cross_block():
     """G P G^T: the reset turns the attitude rows of the scale's cross block too."""
     P = _spd(12)

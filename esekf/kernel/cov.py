@@ -33,6 +33,7 @@ from esekf.kernel.layout import A_MO_INIT, A_P_BO, A_P_OO, A_P_TO
 
 ZERO9 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 ONES3 = (1.0, 1.0, 1.0)
+ZERO3 = (0.0, 0.0, 0.0)
 EYE9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
@@ -506,13 +507,15 @@ def _hm(row, m):
 
 
 @kernel
-def full_stats(Pb, H, r):
+def full_stats(Pb, H, r, m=3):
     """S = H P H^T + r I for three rows H = (h1, h2, h3), each h = (t, b, o) (unused rows
     zero: their S is r and their innovation 0, so they change nothing), and M = P H^T by
-    columns. Returns (S, M)."""
+    columns. Returns (S, M). m < 3: only the first m rows are nonzero, and the others' parts
+    of M are not computed (they are zero)."""
+    z = (ZERO3, ZERO3, ZERO3, ZERO3)
     m1 = _ph(Pb, H[0])
-    m2 = _ph(Pb, H[1])
-    m3_ = _ph(Pb, H[2])
+    m2 = _ph(Pb, H[1]) if m >= 2 else z
+    m3_ = _ph(Pb, H[2]) if m >= 3 else z
     s11 = _hm(H[0], m1) + r
     s22 = _hm(H[1], m2) + r
     s33 = _hm(H[2], m3_) + r
@@ -562,4 +565,83 @@ def full_update(Pb, M, y, S, Si, gain, ck=1.0):
     do = m3.mv(Ko, y)
     dk = m3.mv(Kk, y)
     P = (m3.sym(Ntt), Ntb, m3.sym(Nbb), Nto, Nbo, m3.sym(Noo), Ntk, Nbk, m3.sym(Nkk), Nok, ext)
+    return P, (dt[0], dt[1], dt[2], db[0], db[1], db[2], do[0], do[1], do[2], dk[0], dk[1], dk[2])
+
+
+
+@kernel
+def _cross1(A, ki, vi, kj, vj):
+    """A + ki vj^T + vi kj^T: an off-diagonal block (i, j) of the Joseph form, one row."""
+    return m3.add_outer(m3.add_outer(A, 1.0, ki, vj), 1.0, vi, kj)
+
+
+@kernel
+def _sv(a, v):
+    return (a * v[0], a * v[1], a * v[2])
+
+
+@kernel
+def rows_update(Pb, M, y, S, m, gain, ck=1.0):
+    """:func:`full_update` for a measurement of m = 1 or 2 rows (S and M as
+    :func:`full_stats` gives them; rows beyond m ignored), with the same gain: the Joseph
+    form P + K V^T + V K^T, V = K S / 2 - M, as m symmetric pairs of outer products per
+    block pair instead of three 3x3 matrix products (as :func:`theta_update2` on the
+    attitude blocks). Returns (P, dx)."""
+    Ptt, Ptb, Pbb, Pto, Pbo, Poo, Ptk, Pbk, Pkk, Pok, ext = Pb
+    u, mode, ub, mode_b, cb = gain
+    m1, m2 = M[0], M[1]
+    s11 = S[0]
+    if m == 1:
+        si = 1.0 / s11
+        kt = project_gain(_sv(si, m1[0]), u, mode)
+        kb = project_gain(_sv(cb * si, m1[1]), ub, mode_b)
+        ko = _sv(si, m1[2])
+        kk = _sv(ck * si, m1[3])
+        vt = m3.lin2(0.5 * s11, kt, -1.0, m1[0])
+        vb = m3.lin2(0.5 * s11, kb, -1.0, m1[1])
+        vo = m3.lin2(0.5 * s11, ko, -1.0, m1[2])
+        vk = m3.lin2(0.5 * s11, kk, -1.0, m1[3])
+        y1 = y[0]
+        P = (m3.sym_pair(Ptt, kt, vt), _cross1(Ptb, kt, vt, kb, vb), m3.sym_pair(Pbb, kb, vb),
+             _cross1(Pto, kt, vt, ko, vo), _cross1(Pbo, kb, vb, ko, vo), m3.sym_pair(Poo, ko, vo),
+             _cross1(Ptk, kt, vt, kk, vk), _cross1(Pbk, kb, vb, kk, vk), m3.sym_pair(Pkk, kk, vk),
+             _cross1(Pok, ko, vo, kk, vk), ext)  # fmt: skip
+        return P, (kt[0] * y1, kt[1] * y1, kt[2] * y1, kb[0] * y1, kb[1] * y1, kb[2] * y1,
+                   ko[0] * y1, ko[1] * y1, ko[2] * y1, kk[0] * y1, kk[1] * y1, kk[2] * y1)  # fmt: skip
+    s12, s22 = S[1], S[4]
+    di = 1.0 / (s11 * s22 - s12 * s12)
+    i11, i12, i22 = s22 * di, -s12 * di, s11 * di
+    # the gain's columns by block: attitude and bias projected (bias scaled by cb), offset
+    # optimal, scale optimal times ck; then V's columns
+    k1t = project_gain(m3.lin2(i11, m1[0], i12, m2[0]), u, mode)
+    k2t = project_gain(m3.lin2(i12, m1[0], i22, m2[0]), u, mode)
+    k1b = project_gain(m3.lin2(cb * i11, m1[1], cb * i12, m2[1]), ub, mode_b)
+    k2b = project_gain(m3.lin2(cb * i12, m1[1], cb * i22, m2[1]), ub, mode_b)
+    k1o, k2o = m3.lin2(i11, m1[2], i12, m2[2]), m3.lin2(i12, m1[2], i22, m2[2])
+    k1k, k2k = m3.lin2(ck * i11, m1[3], ck * i12, m2[3]), m3.lin2(ck * i12, m1[3], ck * i22, m2[3])
+    h11, h12, h22 = 0.5 * s11, 0.5 * s12, 0.5 * s22
+    v1t = m3.v_axpy(-1.0, m1[0], m3.lin2(h11, k1t, h12, k2t))
+    v2t = m3.v_axpy(-1.0, m2[0], m3.lin2(h12, k1t, h22, k2t))
+    v1b = m3.v_axpy(-1.0, m1[1], m3.lin2(h11, k1b, h12, k2b))
+    v2b = m3.v_axpy(-1.0, m2[1], m3.lin2(h12, k1b, h22, k2b))
+    v1o = m3.v_axpy(-1.0, m1[2], m3.lin2(h11, k1o, h12, k2o))
+    v2o = m3.v_axpy(-1.0, m2[2], m3.lin2(h12, k1o, h22, k2o))
+    v1k = m3.v_axpy(-1.0, m1[3], m3.lin2(h11, k1k, h12, k2k))
+    v2k = m3.v_axpy(-1.0, m2[3], m3.lin2(h12, k1k, h22, k2k))
+    P = (
+        m3.sym_pair(m3.sym_pair(Ptt, k1t, v1t), k2t, v2t),
+        _cross1(_cross1(Ptb, k1t, v1t, k1b, v1b), k2t, v2t, k2b, v2b),
+        m3.sym_pair(m3.sym_pair(Pbb, k1b, v1b), k2b, v2b),
+        _cross1(_cross1(Pto, k1t, v1t, k1o, v1o), k2t, v2t, k2o, v2o),
+        _cross1(_cross1(Pbo, k1b, v1b, k1o, v1o), k2b, v2b, k2o, v2o),
+        m3.sym_pair(m3.sym_pair(Poo, k1o, v1o), k2o, v2o),
+        _cross1(_cross1(Ptk, k1t, v1t, k1k, v1k), k2t, v2t, k2k, v2k),
+        _cross1(_cross1(Pbk, k1b, v1b, k1k, v1k), k2b, v2b, k2k, v2k),
+        m3.sym_pair(m3.sym_pair(Pkk, k1k, v1k), k2k, v2k),
+        _cross1(_cross1(Pok, k1o, v1o, k1k, v1k), k2o, v2o, k2k, v2k),
+        ext,
+    )
+    y1, y2 = y[0], y[1]
+    dt, db = m3.lin2(y1, k1t, y2, k2t), m3.lin2(y1, k1b, y2, k2b)
+    do, dk = m3.lin2(y1, k1o, y2, k2o), m3.lin2(y1, k1k, y2, k2k)
     return P, (dt[0], dt[1], dt[2], db[0], db[1], db[2], do[0], do[1], do[2], dk[0], dk[1], dk[2])

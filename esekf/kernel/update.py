@@ -17,11 +17,12 @@ touches are multiplied:
 A measurement with rows on both blocks would be a new kind here, not a new routine.
 
 With the magnetometer offset's or the gyro scale's states (:func:`esekf.kernel.cov.extended`)
-every kind goes through one generic update of all blocks instead (cov.full_stats /
-full_update), its rows padded to three, with the rows' offset parts ho1, ho2 (zero but for
-the magnetometer; no measurement sees the scale directly): every measurement then corrects
-those states through their correlations, but for an accelerometer update outside
-quasi-static motion: a Schmidt (consider) update of the scale.
+every kind goes through one generic update of all blocks instead (cov.full_stats, then
+cov.rows_update for the ROWS kinds, cov.full_update for the others), its rows padded to
+three, with the rows' offset parts ho1, ho2 (zero but for the magnetometer; no measurement
+sees the scale directly): every measurement then corrects those states through their
+correlations, but for an accelerometer update outside quasi-static motion: a Schmidt
+(consider) update of the scale.
 """
 
 from __future__ import annotations
@@ -123,8 +124,8 @@ def _rows(kind, h1, h2, ho1, ho2):
 
 
 @kernel
-def _stats_full(Pb, H, y, r):
-    S, M = cov.full_stats(Pb, H, r)
+def _stats_full(Pb, H, y, r, m=3):
+    S, M = cov.full_stats(Pb, H, r, m)
     ok, Si = cov.inv3(S)
     v = m3.dot(y, m3.mv(Si, y)) if ok else -1.0
     return v, S, Si, M
@@ -151,7 +152,7 @@ def _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_sl
     elif m == 2:
         y = (y[0], y[1], 0.0)
     H = _rows(kind, h1, h2, ho1, ho2)
-    v, S, Si, M = _stats_full(Pb, H, y, r)
+    v, S, Si, M = _stats_full(Pb, H, y, r, m)
     if v < 0.0:
         return BAD, Pb
     decision = _record_and_gate(v, y, m, out, o_innov, o_nis, threshold, timeout, timer, t_slot, dt)
@@ -161,12 +162,16 @@ def _measure_full(x, Pb, p, kind, y, h1, h2, r, out, o_innov, o_nis, timer, t_sl
     if decision == 2:
         outcome = FORCED
         Pb = reopen(Pb, reopen_spec)
-        v, S, Si, M = _stats_full(Pb, H, y, r)
+        v, S, Si, M = _stats_full(Pb, H, y, r, m)
         if v < 0.0:
             return BAD, Pb
     # an accelerometer update that cannot vouch for the scale (A_GS_HOLD, set by its model
     # outside quasi-static motion) is a Schmidt update of it
-    Pb, dx = cov.full_update(Pb, M, y, S, Si, gain, 1.0 - aux[A_GS_HOLD])
+    if m < 3:
+        # rows only on the attitude (and the offset): outer-product pairs, not matrix products
+        Pb, dx = cov.rows_update(Pb, M, y, S, m, gain, 1.0 - aux[A_GS_HOLD])
+    else:
+        Pb, dx = cov.full_update(Pb, M, y, S, Si, gain, 1.0 - aux[A_GS_HOLD])
     cap = p[P_GYR_SCALE_MAX]
     for i in range(3):
         aux[A_MO + i] += dx[6 + i]  # zero without the offset's states (their blocks are)
