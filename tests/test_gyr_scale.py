@@ -177,22 +177,29 @@ def test_predict_with_scale_states_is_the_dense_product(world, off):
         assert np.array_equal(np.reshape(got[0], (3, 3)), np.reshape(got[0], (3, 3)).T)
 
 
+def _measurement(kind: int, m: int):
+    """A random 12-state P, one measurement of the given kind with m rows (offset parts as
+    the magnetometer's; none on the scale), its innovation padded to three, its noise r,
+    the kernel's rows and the dense H."""
+    P = _spd(12) * 1e-3
+    h1, h2 = _t(RNG.standard_normal(3)), _t(RNG.standard_normal(3))
+    o1, o2 = _t(RNG.standard_normal(3) * 0.02), _t(RNG.standard_normal(3) * 0.02)
+    y = _t(RNG.normal(0.0, 0.01, m)) + (0.0,) * (3 - m)
+    rows = update._rows(kind, h1, h2, o1, o2)
+    H = np.zeros((m, 12))
+    for i in range(m):
+        H[i, :3], H[i, 3:6], H[i, 6:9] = rows[i]
+    return P, y, 2e-4, rows, H
+
+
 def test_update_with_scale_states_is_filterpy():
     """The generic update's Joseph form and dx on all twelve states (no measurement row
     touches the scale) against filterpy's KalmanFilter.update."""
     from filterpy.kalman import KalmanFilter
 
     for kind in (update.ROWS1, update.ROWS2, update.IDENT_THETA, update.IDENT_BIAS):
-        P = _spd(12) * 1e-3
-        h1, h2 = _t(RNG.standard_normal(3)), _t(RNG.standard_normal(3))
-        o1, o2 = _t(RNG.standard_normal(3) * 0.02), _t(RNG.standard_normal(3) * 0.02)
         m = {update.ROWS1: 1, update.ROWS2: 2}.get(kind, 3)
-        y = _t(RNG.normal(0.0, 0.01, m)) + (0.0,) * (3 - m)
-        r = 2e-4
-        rows = update._rows(kind, h1, h2, o1, o2)
-        H = np.zeros((m, 12))
-        for i in range(m):
-            H[i, :3], H[i, 3:6], H[i, 6:9] = rows[i]
+        P, y, r, rows, H = _measurement(kind, m)
         nis, S, Si, M = update._stats_full(_blocks(P), rows, y, r)
         Pb, dx = cov.full_update(_blocks(P), M, y, S, Si, update.NO_GAIN)
         kf = KalmanFilter(dim_x=12, dim_z=m)
@@ -236,18 +243,10 @@ def test_the_rows_update_is_the_dense_joseph_form_for_its_gain(kind, mode, cb, c
     uses: the attitude rows projected about u (mode), the bias rows projected about ub and
     scaled by cb, the offset's optimal, the scale's optimal times ck; and against
     cov.full_update, the generic update of the same gain."""
-    P = _spd(12) * 1e-3
-    h1, h2 = _t(RNG.standard_normal(3)), _t(RNG.standard_normal(3))
-    o1, o2 = _t(RNG.standard_normal(3) * 0.02), _t(RNG.standard_normal(3) * 0.02)
+    m = 1 if kind == update.ROWS1 else 2
+    P, y, r, rows, H = _measurement(kind, m)
     u = _t(quatlib.normalize(np.r_[0.0, RNG.standard_normal(3)])[1:])
     ub = _t(quatlib.normalize(np.r_[0.0, RNG.standard_normal(3)])[1:])
-    m = 1 if kind == update.ROWS1 else 2
-    y = _t(RNG.normal(0.0, 0.01, m)) + (0.0,) * (3 - m)
-    r = 2e-4
-    rows = update._rows(kind, h1, h2, o1, o2)
-    H = np.zeros((m, 12))
-    for i in range(m):
-        H[i, :3], H[i, 3:6], H[i, 6:9] = rows[i]
     _, S, Si, M = update._stats_full(_blocks(P), rows, y, r)
     gain = (u, mode, ub, mode, cb)
     Pb, dx = cov.rows_update(_blocks(P), M, y, S, m, gain, ck)

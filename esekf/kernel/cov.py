@@ -568,7 +568,6 @@ def full_update(Pb, M, y, S, Si, gain, ck=1.0):
     return P, (dt[0], dt[1], dt[2], db[0], db[1], db[2], do[0], do[1], do[2], dk[0], dk[1], dk[2])
 
 
-
 @kernel
 def _cross1(A, ki, vi, kj, vj):
     """A + ki vj^T + vi kj^T: an off-diagonal block (i, j) of the Joseph form, one row."""
