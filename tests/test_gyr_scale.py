@@ -264,6 +264,32 @@ def test_the_rows_update_is_the_dense_joseph_form_for_its_gain(kind, mode, cb, c
     np.testing.assert_allclose(dx, dxf, rtol=1e-10, atol=1e-16)
 
 
+@pytest.mark.parametrize("kind", [update.ROWS1, update.ROWS2])
+def test_the_rows_update_without_extra_states_is_the_attitude_blocks_update(kind):
+    """rows_update and the 6-state filter's theta_update1 / theta_update2, kept apart for
+    speed, give the same [dtheta, db] update when the extra states' blocks are zero (a
+    projected and scaled gain, as the decoupled magnetometer's)."""
+    P = _spd(12) * 1e-3
+    P[6:, :] = P[:, 6:] = 0.0
+    m = 1 if kind == update.ROWS1 else 2
+    h1, h2 = _t(RNG.standard_normal(3)), _t(RNG.standard_normal(3))
+    y = _t(RNG.normal(0.0, 0.01, m)) + (0.0,) * (3 - m)
+    r = 2e-4
+    u = _t(quatlib.normalize(np.r_[0.0, RNG.standard_normal(3)])[1:])
+    gain = (u, 2, u, 2, 0.5)
+    rows = update._rows(kind, h1, h2, update.Z3, update.Z3)
+    _, S, _, M = update._stats_full(_blocks(P), rows, y, r, m)
+    Pr, dxr = cov.rows_update(_blocks(P), M, y, S, m, gain)
+    Pb = _blocks(P)
+    if m == 1:
+        Pt, dxt = cov.theta_update1(Pb, h1, y[0], cov.theta_stats1(Pb, h1, r), *gain)
+    else:
+        Pt, dxt = cov.theta_update2(Pb, h1, h2, y[0], y[1], *cov.theta_stats2(Pb, h1, h2, r), *gain)
+    np.testing.assert_allclose(_dense(Pr), _dense(Pt), rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(dxr[:6], dxt, rtol=1e-12, atol=1e-18)
+    assert not np.any(dxr[6:])
+
+
 def test_reset_turns_the_scale_cross_block():
     """G P G^T: the reset turns the attitude rows of the scale's cross block too."""
     P = _spd(12)

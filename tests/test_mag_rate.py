@@ -54,7 +54,6 @@ def test_the_samples_between_updates_are_averaged_not_dropped():
     # body frame = world turned by the tilt only (no yaw); the heading turn is about world up
     tilt = Rotation.from_euler("x", 10.0, degrees=True)
     mag = (tilt.inv() * turn * tilt).apply(mag)
-    assert np.isclose(np.mean(np.where(np.arange(8) % 4 == 3, 6.0, -2.0)), 0.0)
     head = _heading_error_deg(400.0, 0.0, CFG.with_overrides(mag_rate=100.0), mag)
     assert np.abs(head[-4000:]).max() < 0.1, np.abs(head[-4000:]).max()
     every = _heading_error_deg(400.0, 0.0, CFG, mag)

@@ -127,10 +127,11 @@ def predict_blocks(x, Pb, aux, p, gyr, dt):
         if sc:
             Pkk = m3.add_diag(Pkk, q_kk)
         aux[L.A_DT_MISSED] = dt
-        aux[L.A_DT_MISSED_VAR] = (GAP_RATE * dt) ** 2
+        v_gap = (GAP_RATE * dt) ** 2
+        aux[L.A_DT_MISSED_VAR] = v_gap
         if not flags & L.F_GYR_BAD:
             _restart_ang_acc(aux, g0, g1, g2)
-        Pb = (m3.add_diag(Ptt, aux[L.A_DT_MISSED_VAR]), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
+        Pb = (m3.add_diag(Ptt, v_gap), Ptb, m3.add_diag(Pbb, q_bb), Pto, Pbo, Poo,
               Ptk, Pbk, Pkk, Pok, ext)  # fmt: skip
         _, Pb = cov.guard(Pb, VAR_MAX_THETA, VAR_MAX_BIAS, off, var_off, sc, var_sc)
         return flags | L.F_DT_BAD, Pb, EYE3, ZERO33, Pb
